@@ -1,0 +1,90 @@
+"""Rigid transforms and the one place where quaternion orders are converted.
+
+Conventions
+-----------
+- A pose is a position ``[x, y, z]`` (metres) and an orientation quaternion in **x, y, z, w**
+  order (PyBullet's and SciPy's), in the world frame unless named otherwise.
+- ``T_a_b`` is a (4, 4) float homogeneous transform taking points in frame ``b`` to frame ``a``.
+- python-fcl's ``Transform`` takes quaternions as **w, x, y, z**: convert with :func:`xyzw_to_wxyz`
+  and nowhere else.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def xyzw_to_wxyz(q: Sequence[float]) -> np.ndarray:
+    """Quaternion (x, y, z, w) -> (w, x, y, z), for python-fcl."""
+    x, y, z, w = q
+    return np.array([w, x, y, z], dtype=float)
+
+
+def wxyz_to_xyzw(q: Sequence[float]) -> np.ndarray:
+    """Quaternion (w, x, y, z) -> (x, y, z, w)."""
+    w, x, y, z = q
+    return np.array([x, y, z, w], dtype=float)
+
+
+def pose_to_matrix(position: Sequence[float], orientation_xyzw: Sequence[float]) -> np.ndarray:
+    """(3,) position and (4,) x, y, z, w quaternion -> (4, 4) transform."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(np.asarray(orientation_xyzw, float)).as_matrix()
+    T[:3, 3] = np.asarray(position, float)
+    return T
+
+
+def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(4, 4) transform -> ((3,) position, (4,) x, y, z, w quaternion)."""
+    T = np.asarray(T, float)
+    return T[:3, 3].copy(), Rotation.from_matrix(T[:3, :3]).as_quat()
+
+
+def pose_dict(T: np.ndarray) -> dict:
+    """(4, 4) transform -> the record's pose ``{"position", "orientation_xyzw"}`` (plain floats)."""
+    p, q = matrix_to_pose(T)
+    return {"position": [float(v) for v in p], "orientation_xyzw": [float(v) for v in q]}
+
+
+def dict_to_matrix(pose: dict) -> np.ndarray:
+    """The record's pose ``{"position", "orientation_xyzw"}`` -> (4, 4) transform."""
+    return pose_to_matrix(pose["position"], pose["orientation_xyzw"])
+
+
+def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF roll, pitch, yaw (fixed axes x, y, z; radians) -> (3, 3) rotation."""
+    return Rotation.from_euler("xyz", np.asarray(rpy, float)).as_matrix()
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a (4, 4) rigid transform."""
+    T = np.asarray(T, float)
+    out = np.eye(4)
+    R = T[:3, :3]
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to (N, 3) points."""
+    points = np.asarray(points, float)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def look_at(eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0, 0, 1)) -> np.ndarray:
+    """T_world_camera (4, 4) of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at
+    ``target``; ``up`` is the world direction that appears upward in the image."""
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError(f"look_at: up {list(up)} is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
