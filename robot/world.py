@@ -1,0 +1,239 @@
+"""The world: the PyBullet simulation that stands in for reality.
+
+A :class:`World` owns its own BulletClient (no global client) holding the table, the bin, the robot
+and the true objects. Only the world knows the truth; it records each object's pose of its URDF
+base-link frame (PyBullet reports the centre-of-mass frame; :meth:`World.object_pose` converts).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pybullet
+import pybullet_data
+from pybullet_utils import bullet_client
+from scipy.spatial.transform import Rotation
+
+from perception.transforms import invert, pose_dict, pose_to_matrix
+from robot.arm import Arm, load_robot_spec
+from robot.camera import Camera
+from robot.objects import ObjectModel, ObjectSetError
+from robot.scene import build_static_scene, load_static_scene
+
+
+def connect(gui: bool = False):
+    """A new BulletClient: GUI when asked and a display exists, otherwise DIRECT."""
+    if gui and not (os.environ.get("DISPLAY") or sys.platform == "darwin"):
+        warnings.warn("--gui: no display found, running headless (DIRECT)")
+        gui = False
+    client = bullet_client.BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+    client.setAdditionalSearchPath(pybullet_data.getDataPath())
+    return client
+
+
+@dataclass
+class PlacedObject:
+    """A true object in the world: unique name, its model, body id and the recorded poses."""
+
+    name: str
+    model: ObjectModel
+    body: int
+    poses: dict[str, dict] = field(default_factory=dict)
+
+
+class World:
+    """Table, bin, robot, camera and true objects in one PyBullet client.
+
+    Parameters
+    ----------
+    config : app.config.Config (uses world, robot, camera, objects)
+    gui : open the PyBullet window where a display exists
+    """
+
+    def __init__(self, config, gui: bool = False):
+        self.config = config
+        self.client = connect(gui)
+        c = self.client
+        c.setGravity(0, 0, config.world.gravity)
+        c.setTimeStep(config.world.time_step)
+        self.scene = build_static_scene(config.world)
+        self.static_ids = load_static_scene(c, self.scene)
+        spec = load_robot_spec(config.robot.name)
+        rc = config.robot
+        T_base = pose_to_matrix([rc.base_position[0], rc.base_position[1], self.scene.table_height + spec.mount_height],
+                                Rotation.from_euler("z", rc.base_yaw).as_quat())
+        self.arm = Arm(c, spec, T_base)
+        self.camera = Camera(config.camera)
+        self.objects: dict[str, PlacedObject] = {}
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.disconnect()
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ------------------------------------------------------------------ objects
+    def add_object(self, model: ObjectModel, T_world_link: np.ndarray, name: str | None = None) -> PlacedObject:
+        """Load ``model`` with its base-link frame at ``T_world_link``; returns the placed object."""
+        name = name or self._unique_name(model.name)
+        try:
+            body = self.client.loadURDF(str(model.urdf), globalScaling=model.global_scaling,
+                                        flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        except pybullet.error as e:
+            raise ObjectSetError(f"{model.urdf}: PyBullet cannot load it ({e})") from None
+        obj = PlacedObject(name, model, body)
+        self.objects[name] = obj
+        self.set_object_pose(name, T_world_link)
+        return obj
+
+    def remove_object(self, name: str) -> None:
+        self.client.removeBody(self.objects.pop(name).body)
+
+    def _unique_name(self, base: str) -> str:
+        if base not in self.objects:
+            return base
+        k = 1
+        while f"{base}_{k}" in self.objects:
+            k += 1
+        return f"{base}_{k}"
+
+    def _T_link_com(self, body: int) -> np.ndarray:
+        info = self.client.getDynamicsInfo(body, -1)
+        return pose_to_matrix(info[3], info[4])
+
+    def object_pose(self, name: str) -> np.ndarray:
+        """(4, 4) world pose of the object's URDF base-link frame (not the centre of mass)."""
+        body = self.objects[name].body
+        pos, quat = self.client.getBasePositionAndOrientation(body)
+        return pose_to_matrix(pos, quat) @ invert(self._T_link_com(body))
+
+    def set_object_pose(self, name: str, T_world_link: np.ndarray) -> None:
+        """Teleport an object's base-link frame to ``T_world_link`` and stop it."""
+        body = self.objects[name].body
+        T_com = np.asarray(T_world_link, float) @ self._T_link_com(body)
+        self.client.resetBasePositionAndOrientation(body, T_com[:3, 3].tolist(),
+                                                    Rotation.from_matrix(T_com[:3, :3]).as_quat().tolist())
+        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+
+    def object_speed(self, name: str) -> float:
+        """Linear speed (m/s) plus angular speed times 5 cm (a point on the object's rim)."""
+        lin, ang = self.client.getBaseVelocity(self.objects[name].body)
+        return float(np.linalg.norm(lin) + 0.05 * np.linalg.norm(ang))
+
+    # ------------------------------------------------------------------ simulation
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.client.stepSimulation()
+
+    def settle(self, max_seconds: float, speed: float, names: list[str] | None = None) -> bool:
+        """Step until every named object (all by default) moves slower than ``speed`` for 0.1 s, or
+        ``max_seconds`` of simulated time pass; returns whether they came to rest."""
+        names = list(self.objects) if names is None else names
+        dt = self.config.world.time_step
+        calm_needed = max(1, int(round(0.1 / dt)))
+        calm = 0
+        for _ in range(int(np.ceil(max_seconds / dt))):
+            self.client.stepSimulation()
+            if all(self.object_speed(n) < speed for n in names):
+                calm += 1
+                if calm >= calm_needed:
+                    return True
+            else:
+                calm = 0
+        return False
+
+    def on_table(self, name: str, margin: float = 0.05) -> bool:
+        """Whether the object rests on the table top, inside the workspace grown by ``margin``."""
+        p = self.object_pose(name)[:3, 3]
+        w = self.config.world
+        lo_z = self.scene.table_height - 0.02
+        return bool(w.workspace_x[0] - margin <= p[0] <= w.workspace_x[1] + margin
+                    and w.workspace_y[0] - margin <= p[1] <= w.workspace_y[1] + margin and p[2] > lo_z)
+
+    def place_objects(self, models: list[ObjectModel], n: int, rng: np.random.Generator,
+                      progress: Callable[[str], None] | None = None) -> list[str]:
+        """Place ``n`` objects drawn from ``models`` (each once before any repeats) at random,
+        collision-free, upright or lying, in the workspace, settling each; one that falls off the
+        table or keeps moving is placed again. Returns the names placed.
+
+        Raises
+        ------
+        RuntimeError when an object cannot be placed in ``objects.max_placement_tries`` tries.
+        """
+        oc = self.config.objects
+        order = []
+        while len(order) < n:
+            order += list(rng.permutation(len(models)))
+        names = []
+        for i, k in enumerate(order[:n]):
+            model = models[k]
+            obj = self.add_object(model, np.eye(4))
+            self.client.changeDynamics(obj.body, -1, activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING)
+            for attempt in range(oc.max_placement_tries):
+                if self._try_place(obj, rng):
+                    break
+            else:
+                self.remove_object(obj.name)
+                raise RuntimeError(f"could not place {model.name} ({model.urdf}) in {oc.max_placement_tries} tries: "
+                                   f"the workspace may be too small for {n} objects")
+            names.append(obj.name)
+            if progress:
+                progress(f"placed {obj.name} ({i + 1}/{n}) after {attempt + 1} tries")
+        self.settle(oc.settle_seconds, oc.settle_speed)
+        return names
+
+    def _try_place(self, obj: PlacedObject, rng: np.random.Generator) -> bool:
+        oc, w = self.config.objects, self.config.world
+        R = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi))
+        if rng.random() >= oc.upright_probability:
+            R = R * Rotation.from_euler("x" if rng.random() < 0.5 else "y", np.pi / 2 * rng.choice([-1, 1]))
+        verts = R.apply(obj.model.true_mesh().vertices)
+        centre_xy = (verts[:, :2].min(0) + verts[:, :2].max(0)) / 2
+        xy = np.array([rng.uniform(*w.workspace_x), rng.uniform(*w.workspace_y)]) - centre_xy
+        T = np.eye(4)
+        T[:3, :3] = R.as_matrix()
+        T[:3, 3] = [xy[0], xy[1], self.scene.table_height + 0.003 - verts[:, 2].min()]
+        self.set_object_pose(obj.name, T)
+        for other in self.objects.values():
+            if other is not obj and self.client.getClosestPoints(obj.body, other.body, oc.min_gap):
+                return False
+        if self.client.getClosestPoints(obj.body, self.static_ids["table"], -0.002):
+            return False
+        rested = self.settle(oc.settle_seconds, oc.settle_speed, [obj.name])
+        return rested and self.on_table(obj.name)
+
+    # ------------------------------------------------------------------ truth
+    def record_poses(self, frame_id: str) -> None:
+        """Store every object's current base-link pose under ``frame_id`` (e.g. "000" or "final")."""
+        for obj in self.objects.values():
+            obj.poses[frame_id] = pose_dict(self.object_pose(obj.name))
+
+    def truth(self, relative_to: Path | None = None) -> dict:
+        """truth.json's content; URDF paths inside ``relative_to`` (the session) become relative."""
+        objs = []
+        for obj in self.objects.values():
+            urdf = obj.model.urdf
+            if relative_to is not None:
+                try:
+                    urdf = urdf.relative_to(Path(relative_to).resolve())
+                except ValueError:
+                    pass
+            objs.append({"name": obj.name, "urdf": str(urdf), "global_scaling": obj.model.global_scaling,
+                         "poses": dict(obj.poses)})
+        return {"objects": objs, "bin": self.scene.bin_record(), "table": {"height": self.scene.table_height}}
+
+    def capture(self, rng: np.random.Generator, frame_id: str):
+        """Render a frame with the camera (noise per config) and record the truth poses for it."""
+        frame, render = self.camera.capture(self.client, rng, frame_id)
+        self.record_poses(frame_id)
+        return frame, render
