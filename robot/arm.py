@@ -93,7 +93,8 @@ class Arm:
         pos = self.T_world_base[:3, 3].tolist()
         quat = Rotation.from_matrix(self.T_world_base[:3, :3]).as_quat().tolist()
         self.body = client.loadURDF(str(spec.urdf), pos, quat, useFixedBase=True,
-                                    flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT)
+                                    flags=pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT)
+        # (inertia from the collision shapes: the xArm URDF's link2 and link3 tensors are not physical)
         joints = {}
         links = {}
         for j in range(client.getNumJoints(self.body)):

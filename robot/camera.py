@@ -43,9 +43,18 @@ def decode_segmentation(seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return body, link
 
 
-def gl_projection(K: np.ndarray, width: int, height: int, near: float, far: float) -> np.ndarray:
-    """(4, 4) OpenGL projection matrix equivalent to the pinhole ``K`` for a width x height image."""
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+# PyBullet's TinyRenderer samples pixel (u, v) at the continuous image point (u, v + 1) rather than
+# its centre (u + 0.5, v + 0.5) (measured: a rendered box is recovered to 1 micrometre with this
+# shift and ~1 mm off without). The projection is shifted by half a pixel to compensate.
+TINY_RENDERER_SHIFT = (-0.5, 0.5)
+
+
+def gl_projection(K: np.ndarray, width: int, height: int, near: float, far: float,
+                  shift: tuple[float, float] = TINY_RENDERER_SHIFT) -> np.ndarray:
+    """(4, 4) OpenGL projection matrix equivalent to the pinhole ``K`` for a width x height image,
+    with the principal point moved by ``shift`` (px) for the renderer's sampling positions."""
+    fx, fy = K[0, 0], K[1, 1]
+    cx, cy = K[0, 2] + shift[0], K[1, 2] + shift[1]
     P = np.zeros((4, 4))
     P[0, 0] = 2 * fx / width
     P[0, 2] = 1 - 2 * cx / width

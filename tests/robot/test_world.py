@@ -1,0 +1,94 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from app.config import Config
+from perception.transforms import dict_to_matrix, pose_to_matrix, transform_points
+from robot.objects import ObjectModel, load_object_set
+from robot.world import World
+
+OFFSET_URDF = """<?xml version="1.0"?>
+<robot name="offset">
+  <link name="baseLink">
+    <inertial><origin xyz="0.03 -0.02 0.05" rpy="0.3 0 0.5"/><mass value="0.3"/>
+      <inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>
+    <visual><origin xyz="0 0 0.04" rpy="0 0 0"/><geometry><box size="0.12 0.06 0.08"/></geometry></visual>
+    <collision><origin xyz="0 0 0.04" rpy="0 0 0"/><geometry><box size="0.12 0.06 0.08"/></geometry></collision>
+  </link>
+</robot>
+"""
+
+
+def noiseless():
+    return Config().replace({"camera.noise.enabled": False})
+
+
+def surface_distance(world, frame, render, name):
+    """Distances of the observed points of one object to its true surface at the recorded pose."""
+    obj = world.objects[name]
+    pts, _ = frame.points_world(render.body == obj.body)
+    mesh = obj.model.true_mesh()
+    mesh.apply_transform(dict_to_matrix(obj.poses[frame.frame_id]))
+    samples, _ = trimesh.sample.sample_surface(mesh, 40000, seed=0)
+    return cKDTree(samples).query(pts)[0]
+
+
+def test_recorded_pose_is_the_link_frame_not_the_centre_of_mass(tmp_path, rng):
+    (tmp_path / "offset").mkdir()
+    urdf = tmp_path / "offset" / "model.urdf"
+    urdf.write_text(OFFSET_URDF)
+    with World(noiseless()) as world:
+        T = pose_to_matrix([0.45, -0.05, world.scene.table_height + 0.01], [0, 0, 0.38268, 0.92388])
+        obj = world.add_object(ObjectModel("offset", urdf), T)
+        assert np.allclose(world.object_pose(obj.name), T, atol=1e-6)
+        com, _ = world.client.getBasePositionAndOrientation(obj.body)
+        assert np.linalg.norm(np.array(com) - T[:3, 3]) > 0.04  # PyBullet's frame differs
+        frame, render = world.capture(rng, "000")
+        d = surface_distance(world, frame, render, obj.name)
+        assert len(d) > 500 and np.median(d) < 0.001
+
+
+def test_dev_set_truth_agrees_with_rendered_depth(ycb_dir):
+    models = {m.name: m for m in load_object_set(ycb_dir)}
+    with World(noiseless()) as world:
+        rng = np.random.default_rng(1)
+        names = world.place_objects([models["YcbMustardBottle"], models["YcbMasterChefCan"],
+                                     models["YcbCrackerBox"]], 3, rng)
+        frame, render = world.capture(rng, "000")
+        for n in names:
+            d = surface_distance(world, frame, render, n)
+            assert len(d) > 200, n
+            assert np.median(d) < 0.002, f"{n}: {np.median(d) * 1000:.2f} mm"
+
+
+def test_placement_is_on_the_table_apart_and_seeded(ycb_dir):
+    models = load_object_set(ycb_dir)
+    finals = []
+    for _ in range(2):
+        with World(Config()) as world:
+            names = world.place_objects(models, 5, np.random.default_rng(11))
+            assert len(names) == len(set(names)) == 5
+            for n in names:
+                assert world.on_table(n), n
+                assert world.object_speed(n) < 0.02, n
+            bodies = [world.objects[n].body for n in names]
+            for i, a in enumerate(bodies):
+                for b in bodies[i + 1:]:
+                    pts = world.client.getClosestPoints(a, b, 0.0)
+                    assert all(p[8] > -0.005 for p in pts)  # no interpenetration
+            finals.append(np.array([world.object_pose(n)[:3, 3] for n in names]))
+    assert np.allclose(finals[0], finals[1], atol=1e-6)  # same seed, same scene
+
+
+def test_more_objects_than_models_repeat_with_unique_names(ycb_dir):
+    models = load_object_set(ycb_dir)[:2]
+    with World(Config()) as world:
+        names = world.place_objects(models, 3, np.random.default_rng(2))
+        assert len(set(names)) == 3
+        truth = world.truth()
+        assert {o["name"] for o in truth["objects"]} == set(names)
+        assert truth["table"]["height"] == world.scene.table_height
+        assert len(truth["bin"]["inner_extents"]) == 3
