@@ -53,5 +53,19 @@ objects:
   settle_seconds: 1.5         # s, longest simulated settling per placement
   settle_speed: 0.005         # m/s, an object is at rest below this speed
 
+planning:
+  timeout_s: 2.0              # s, per query
+  range_rad: 0.6              # rad, RRT-Connect extension length (joint-space L2)
+  max_joint_step_deg: 1.0     # deg, edge checking: at most this per joint per step
+  max_ee_step_m: 0.005        # m, edge checking: at most this TCP motion per step
+  recheck_joint_step_deg: 0.25  # deg, dense re-check of output trajectories
+  recheck_ee_step_m: 0.001    # m, dense re-check of output trajectories
+  smooth_iterations: 100      # shortcut attempts
+  smooth_time_s: 0.1          # s, shortcut time budget
+  collision_margin: 0.005     # m, clearance required to the environment
+  velocity_scale: 1.0         # fraction of the robot's joint velocity limits
+  acceleration_scale: 1.0     # fraction of the robot's joint acceleration limits
+  dt: 0.01                    # s, trajectory sampling period
+
 session:
   out_root: sessions          # folder for timestamped sessions when --out is not given

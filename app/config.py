@@ -105,6 +105,22 @@ class ObjectsConfig:
 
 
 @dataclass(frozen=True)
+class PlanningConfig:
+    timeout_s: float = field(default=2.0, metadata=spec("s", lo=0.01, hi=600, doc="per query"))
+    range_rad: float = field(default=0.6, metadata=spec("rad", lo=0.01, hi=10, doc="RRT-Connect extension length (joint-space L2)"))
+    max_joint_step_deg: float = field(default=1.0, metadata=spec("deg", lo=0.01, hi=30, doc="edge checking: at most this per joint"))
+    max_ee_step_m: float = field(default=0.005, metadata=spec("m", lo=0.0001, hi=0.1, doc="edge checking: at most this TCP motion"))
+    recheck_joint_step_deg: float = field(default=0.25, metadata=spec("deg", lo=0.01, hi=30, doc="dense re-check of outputs"))
+    recheck_ee_step_m: float = field(default=0.001, metadata=spec("m", lo=0.0001, hi=0.1))
+    smooth_iterations: int = field(default=100, metadata=spec(lo=0, hi=100000, doc="shortcut attempts"))
+    smooth_time_s: float = field(default=0.1, metadata=spec("s", lo=0, hi=60, doc="shortcut time budget"))
+    collision_margin: float = field(default=0.005, metadata=spec("m", lo=0, hi=0.1, doc="clearance required to the environment"))
+    velocity_scale: float = field(default=1.0, metadata=spec(lo=0.01, hi=1, doc="fraction of the robot's joint velocity limits"))
+    acceleration_scale: float = field(default=1.0, metadata=spec(lo=0.01, hi=1, doc="fraction of the acceleration limits"))
+    dt: float = field(default=0.01, metadata=spec("s", lo=0.001, hi=0.1, doc="trajectory sampling period"))
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     out_root: str = field(default="sessions", metadata=spec(doc="folder for timestamped sessions when --out is not given"))
 
@@ -115,6 +131,7 @@ class Config:
     robot: RobotConfig = RobotConfig()
     camera: CameraConfig = CameraConfig()
     objects: ObjectsConfig = ObjectsConfig()
+    planning: PlanningConfig = PlanningConfig()
     session: SessionConfig = SessionConfig()
 
     def to_dict(self) -> dict:
