@@ -1,0 +1,165 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from app.config import Config
+from perception.generation import GENERATOR_CONFIGS, GENERATORS, CompletionConfig, FreeSpace, Observation
+from perception.generation.completion import surface_distance
+from perception.metrics import surface_metrics
+from perception.transforms import dict_to_matrix, pose_to_matrix
+from robot.objects import builtin_object_set, load_object_set
+from robot.world import World
+
+X, Y = 0.43, -0.03  # the point the default camera looks at
+
+
+def observe(world, model, T_world_link, rng, erode_px=1):
+    """Place one object, let it settle, capture; the observation (truth mask eroded like a real
+    segmentation's, or dilated for a negative ``erode_px``) and the true surface at its recorded
+    pose."""
+    obj = world.add_object(model, T_world_link)
+    world.settle(1.0, 0.005)
+    frame, render = world.capture(rng, "000")
+    truth, kernel = (render.body == obj.body).astype(np.uint8), np.ones((3, 3), np.uint8)
+    mask = (cv2.erode(truth, kernel, iterations=erode_px) if erode_px >= 0
+            else cv2.dilate(truth, kernel, iterations=-erode_px))
+    obs = Observation.from_frame(frame, mask.astype(bool), world.scene.table_height)
+    true = obj.model.true_mesh()
+    true.apply_transform(dict_to_matrix(obj.poses["000"]))
+    world.remove_object(obj.name)
+    return obs, true
+
+
+def upright(world, yaw, lift=0.002):
+    return pose_to_matrix([X, Y, world.scene.table_height + lift], Rotation.from_euler("z", yaw).as_quat())
+
+
+def lying(world, radius, yaw):
+    q = (Rotation.from_euler("z", yaw) * Rotation.from_euler("x", np.pi / 2)).as_quat()
+    return pose_to_matrix([X, Y + 0.04, world.scene.table_height + radius + 0.002], q)
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """name -> (Observation, true mesh): a box, an upright can and a lying can (built-in shapes)."""
+    models = {m.name: m for m in builtin_object_set(tmp_path_factory.mktemp("shapes"),
+                                                   ["cracker_box", "soup_can"])}
+    rng = np.random.default_rng(0)
+    with World(Config().replace({"objects.n_objects": 1})) as world:
+        return {
+            "box": observe(world, models["cracker_box"], upright(world, 0.5), rng),
+            "upright_can": observe(world, models["soup_can"], upright(world, 0.0), rng),
+            "lying_can": observe(world, models["soup_can"], lying(world, 0.033, 0.7), rng),
+            "wide_mask_can": observe(world, models["soup_can"], lying(world, 0.033, -0.4), rng, erode_px=-2),
+            "table_height": world.scene.table_height,
+        }
+
+
+@pytest.mark.parametrize("name", sorted(GENERATORS))
+@pytest.mark.parametrize("scene", ["box", "upright_can", "lying_can"])
+def test_every_generator_gives_a_closed_mesh_on_the_table(scenes, name, scene):
+    obs, _ = scenes[scene]
+    out = GENERATORS[name](obs, GENERATOR_CONFIGS[name]())
+    mesh = out.mesh
+    assert out.frame == "observed"
+    assert mesh.is_watertight and mesh.volume > 0
+    assert abs(mesh.bounds[0, 2] - scenes["table_height"]) < 0.004
+    d = surface_distance(mesh, obs.points)
+    assert np.mean(d < 0.005) > 0.8  # the observed surface is on the mesh's surface
+
+
+@pytest.mark.parametrize("scene, kinds", [("box", {"box"}), ("upright_can", {"cylinder_upright", "revolution"}),
+                                          ("lying_can", {"cylinder_lying"})])
+def test_completion_recovers_simple_shapes(scenes, scene, kinds):
+    obs, true = scenes[scene]
+    out = GENERATORS["completion"](obs, CompletionConfig())
+    m = surface_metrics(out.mesh, true)
+    assert m["f_5mm"] >= 60.0 and m["chamfer_mm"] <= 5.0, (out.method, m)
+    assert out.info["winner"] in kinds
+    assert set(out.info["candidates"]) == set(CompletionConfig().candidates)
+
+
+def test_a_mask_too_wide_is_tolerated(scenes):
+    """A mask 2 px too wide lets in table and flying pixels: they are dropped, not modelled."""
+    obs, true = scenes["wide_mask_can"]
+    out = GENERATORS["completion"](obs, CompletionConfig())
+    m = surface_metrics(out.mesh, true)
+    assert m["f_5mm"] >= 60.0 and m["chamfer_mm"] <= 5.0, (out.method, m)
+
+
+def test_completion_is_deterministic(scenes):
+    obs, _ = scenes["lying_can"]
+    a = GENERATORS["completion"](obs, CompletionConfig())
+    b = GENERATORS["completion"](obs, CompletionConfig())
+    assert a.method == b.method and np.allclose(a.mesh.vertices, b.mesh.vertices)
+    json.dumps(a.info)  # the record can hold it
+
+
+def test_carving_alone_completes_the_hidden_side(scenes):
+    obs, true = scenes["lying_can"]
+    out = GENERATORS["completion"](obs, CompletionConfig(candidates=("carve",)))
+    assert out.method == "completion/carve" and out.mesh.is_watertight
+    assert out.info["symmetry"]["horizontal"]["used"]  # the underside is the top mirrored
+    m = surface_metrics(out.mesh, true)
+    assert m["f_5mm"] >= 60.0 and m["chamfer_mm"] <= 5.0, m
+
+
+def test_free_space_rejects_a_candidate_that_is_too_big(scenes):
+    obs, true = scenes["box"]
+    space = FreeSpace(obs)
+    big = true.copy()
+    centre = true.bounds.mean(axis=0)
+    big.apply_translation(-centre)
+    big.apply_scale(1.5)
+    big.apply_translation(centre + [0.0, 0.0, (big.extents[2] - true.extents[2]) / 2])  # still on the table
+    on_true, _ = trimesh.sample.sample_surface(true, 3000, seed=0)
+    on_big, _ = trimesh.sample.sample_surface(big, 3000, seed=0)
+    assert space.violation(on_true, margin=0.005).mean() < 0.02
+    assert space.violation(on_big, margin=0.005).mean() > 0.2
+
+
+def test_too_big_a_primitive_loses(scenes):
+    obs, _ = scenes["box"]
+    out = GENERATORS["completion"](obs, CompletionConfig())
+    report = out.info["candidates"]
+    assert report["box"]["violation"] < report["sphere"]["violation"]
+    assert out.info["winner"] == "box"
+
+
+@pytest.mark.parametrize("name", sorted(GENERATORS))
+def test_too_few_points_is_a_clear_error(scenes, name):
+    obs, _ = scenes["box"]
+    few = Observation(points=obs.points[:12], T_world_camera=obs.T_world_camera, K=obs.K, mask=obs.mask,
+                      depth=obs.depth, table_height=obs.table_height)
+    with pytest.raises(ValueError, match="12 observed points"):
+        GENERATORS[name](few, GENERATOR_CONFIGS[name]())
+
+
+def test_support_plane_given_as_coefficients(scenes):
+    """The support plane may be given as (a, b, c, d); the mesh rests on it."""
+    obs, _ = scenes["upright_can"]
+    h = obs.table_height
+    given = Observation(points=obs.points, T_world_camera=obs.T_world_camera, K=obs.K, mask=obs.mask,
+                         depth=obs.depth, table_plane=np.array([0.0, 0.0, -2.0, 2.0 * h]))  # either sign
+    out = GENERATORS["completion"](given, CompletionConfig())
+    assert abs(out.mesh.bounds[0, 2] - h) < 0.004
+
+
+def test_unknown_candidate_is_named():
+    with pytest.raises(ValueError, match="cone"):
+        CompletionConfig(candidates=("box", "cone"))
+
+
+def test_dev_set_banana_is_carved(ycb_dir):
+    """An object no primitive explains: the lying banana of the YCB development set."""
+    banana = next(m for m in load_object_set(ycb_dir) if m.name == "YcbBanana")
+    with World(Config().replace({"objects.n_objects": 1})) as world:
+        obs, true = observe(world, banana, upright(world, 0.3, lift=0.01), np.random.default_rng(1))
+    out = GENERATORS["completion"](obs, CompletionConfig())
+    assert out.method == "completion/carve"
+    m = surface_metrics(out.mesh, true)
+    assert m["f_5mm"] >= 60.0 and m["chamfer_mm"] <= 5.0, m
