@@ -47,7 +47,7 @@ import open3d as o3d
 import trimesh
 from scipy import ndimage
 
-from perception.generation.observation import UNKNOWN, FreeSpace, Observation, affine
+from perception.generation.observation import UNKNOWN, FreeSpace, Observation
 from perception.generation.primitives import PRIMITIVES, PrimitiveFit
 from perception.transforms import invert, transform_points
 from perception.types import GeneratedMesh
@@ -121,7 +121,7 @@ class _View:
     def field(self, p: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
         """Free-space field of support-frame points ``p`` (optionally mirrored by ``M`` first)."""
         T = self.T_camera_support if M is None else self.T_camera_support @ M
-        return self.free_space.camera(affine(T, p))
+        return self.free_space.camera(transform_points(T, p))
 
 
 def generate_completion(obs: Observation, config: CompletionConfig | None = None) -> GeneratedMesh:
@@ -372,7 +372,7 @@ def carve(view: _View, cfg: CompletionConfig) -> tuple[trimesh.Trimesh | None, d
 
     mirrors, info = find_symmetries(view, cfg)
     vox = cfg.voxel_size
-    extent = np.vstack([view.points] + [affine(M, view.subset) for M in mirrors])
+    extent = np.vstack([view.points] + [transform_points(M, view.subset) for M in mirrors])
     pad = cfg.footprint_pad + vox
     lo = extent.min(axis=0) - pad
     hi = extent.max(axis=0) + pad

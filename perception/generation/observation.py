@@ -163,7 +163,7 @@ class FreeSpace:
         """(N, 3) points (world frame, or frame ``frame`` given ``T_world_frame``) -> (N,) field
         values, metres (negative = seen free)."""
         T = self.T_camera_world if T_world_frame is None else self.T_camera_world @ T_world_frame
-        return self.camera(affine(T, points_world))
+        return self.camera(transform_points(T, points_world))
 
     def _pixels(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pixel column u, row v (int) of (N, 3) camera points, and (N,) bool: in front of the
@@ -194,7 +194,7 @@ class FreeSpace:
         """(N,) bool: the points (world) project onto a reliable reading of the mask and lie
         within ``outlier`` of the object's surface depth there (observed points that are not
         flying pixels or background)."""
-        p = affine(self.T_camera_world, points_world)
+        p = transform_points(self.T_camera_world, points_world)
         u, v, ok = self._pixels(p)
         out = np.zeros(len(p), bool)
         uo, vo = u[ok], v[ok]
@@ -206,14 +206,6 @@ class FreeSpace:
         return self(points_world) < -float(margin)
 
 
-def affine(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a (4, 4) transform to (N, 3) points, column by column: for the 10^5 points of a voxel
-    grid this is an order of magnitude faster than a BLAS matrix product on a loaded machine."""
-    p = np.asarray(points, float)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    return np.stack([T[i, 0] * x + T[i, 1] * y + T[i, 2] * z + T[i, 3] for i in range(3)], axis=1)
-
-
 def _on_table(depth: np.ndarray, mask: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, plane: np.ndarray,
               clearance: float) -> np.ndarray:
     """(H, W) bool: mask pixels whose reading lies within ``clearance`` of the support plane or
@@ -221,7 +213,7 @@ def _on_table(depth: np.ndarray, mask: np.ndarray, K: np.ndarray, T_world_camera
     pts, pix = back_project(depth, K, mask)
     out = np.zeros(mask.shape, bool)
     if len(pts):
-        height = affine(np.asarray(T_world_camera, float), pts) @ plane[:3] + plane[3]
+        height = transform_points(np.asarray(T_world_camera, float), pts) @ plane[:3] + plane[3]
         low = height < clearance
         out[pix[low, 0], pix[low, 1]] = True
     return out
