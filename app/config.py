@@ -23,16 +23,13 @@ from typing import Any, Literal, Mapping
 
 import yaml
 
+from perception.params import spec
+
 ROOT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
 
 
 class ConfigError(ValueError):
     """A config file or override that does not fit the schema; the message names the key path."""
-
-
-def spec(unit: str = "", *, lo: float | None = None, hi: float | None = None, doc: str = "") -> dict:
-    """Field metadata: unit, inclusive bounds (applied to every element of a tuple) and a note."""
-    return {"unit": unit, "lo": lo, "hi": hi, "doc": doc}
 
 
 # --------------------------------------------------------------------------- sections

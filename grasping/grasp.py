@@ -28,16 +28,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.transforms import dict_to_matrix, pose_dict
+from perception.params import spec as _spec
 
 __all__ = ["Grasp", "GripperParams", "GRIPPERS", "DEFAULT_APPROACH_OFFSET"]
 
 #: Default pre-grasp standoff (m) along -approach.
 DEFAULT_APPROACH_OFFSET = 0.10
 _ROTATION_TOL = 1e-6
-
-
-def _spec(unit: str = "", lo: float | None = None, hi: float | None = None, doc: str = "") -> dict:
-    return {"unit": unit, "lo": lo, "hi": hi, "doc": doc}
 
 
 @dataclass(frozen=True)

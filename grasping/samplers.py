@@ -38,7 +38,8 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from grasping.grasp import DEFAULT_APPROACH_OFFSET, Grasp, GripperParams, _spec
+from grasping.grasp import DEFAULT_APPROACH_OFFSET, Grasp, GripperParams
+from perception.params import spec as _spec
 
 __all__ = ["AntipodalConfig", "CentroidConfig", "sample_antipodal", "sample_centroid",
            "SAMPLERS", "SAMPLER_CONFIGS"]

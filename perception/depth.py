@@ -37,10 +37,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
-
-
-def _spec(unit: str = "", lo=None, hi=None, doc: str = "") -> dict:
-    return {"unit": unit, "lo": lo, "hi": hi, "doc": doc}
+from perception.params import spec as _spec
 
 
 @dataclass(frozen=True)

@@ -51,12 +51,9 @@ from perception.generation.observation import UNKNOWN, FreeSpace, Observation
 from perception.generation.primitives import PRIMITIVES, PrimitiveFit
 from perception.transforms import invert, transform_points
 from perception.types import GeneratedMesh
+from perception.params import spec as _spec
 
 CARVE = "carve"  # the candidate name of symmetric carving
-
-
-def _spec(unit: str = "", lo: float | None = None, hi: float | None = None, doc: str = "") -> dict:
-    return {"unit": unit, "lo": lo, "hi": hi, "doc": doc}
 
 
 @dataclass(frozen=True)

@@ -42,10 +42,7 @@ from scipy import ndimage
 from perception.segmentation import SegmentationResult
 from perception.segmentation.prompt import measure, select
 from perception.types import Detection
-
-
-def _spec(unit: str = "", lo=None, hi=None, doc: str = "") -> dict:
-    return {"unit": unit, "lo": lo, "hi": hi, "doc": doc}
+from perception.params import spec as _spec
 
 
 @dataclass(frozen=True)
