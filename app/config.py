@@ -23,7 +23,13 @@ from typing import Any, Literal, Mapping
 
 import yaml
 
+from grasping.samplers import AntipodalConfig, CentroidConfig
+from perception.depth import DepthConfig
+from perception.generation.completion import CompletionConfig
+from perception.generation.hull import HullConfig
 from perception.params import spec
+from perception.segmentation import SegmentationConfig
+from robot.collision import CollisionConfig
 
 ROOT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
 
@@ -118,6 +124,22 @@ class PlanningConfig:
 
 
 @dataclass(frozen=True)
+class GenerationConfig:
+    backend: Literal["completion", "hull"] = field(default="completion", metadata=spec(
+        doc="completion: single-view shape completion (default); hull: convex hull to the table (baseline)"))
+    completion: CompletionConfig = CompletionConfig()
+    hull: HullConfig = HullConfig()
+
+
+@dataclass(frozen=True)
+class GraspingConfig:
+    sampler: Literal["antipodal", "centroid"] = field(default="antipodal", metadata=spec(
+        doc="antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations"))
+    antipodal: AntipodalConfig = AntipodalConfig()
+    centroid: CentroidConfig = CentroidConfig()
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     out_root: str = field(default="sessions", metadata=spec(doc="folder for timestamped sessions when --out is not given"))
 
@@ -128,6 +150,11 @@ class Config:
     robot: RobotConfig = RobotConfig()
     camera: CameraConfig = CameraConfig()
     objects: ObjectsConfig = ObjectsConfig()
+    segmentation: SegmentationConfig = SegmentationConfig()
+    depth: DepthConfig = DepthConfig()
+    generation: GenerationConfig = GenerationConfig()
+    grasping: GraspingConfig = GraspingConfig()
+    collision: CollisionConfig = CollisionConfig()
     planning: PlanningConfig = PlanningConfig()
     session: SessionConfig = SessionConfig()
 
@@ -252,6 +279,10 @@ def _coerce(value: Any, ftype, meta: Mapping, path: str):
         return value
     if origin is tuple:
         args = typing.get_args(ftype)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[T, ...]: any length
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"{path} = {value!r}: expected a list{unit}")
+            return tuple(_coerce(v, args[0], meta, f"{path}[{i}]") for i, v in enumerate(value))
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ConfigError(f"{path} = {value!r}: expected a list of {len(args)} numbers{unit}")
         return tuple(_coerce(v, a, meta, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
