@@ -228,6 +228,15 @@ class Arm:
             q = np.clip(q + dq, self.lower, self.upper)
         return q, pe, re
 
+def mount_arm(client, config, table_height: float) -> Arm:
+    """The robot of ``config.robot`` mounted on the table top, as the world and the twin mount it."""
+    spec = load_robot_spec(config.robot.name)
+    rc = config.robot
+    T_base = pose_to_matrix([rc.base_position[0], rc.base_position[1], table_height + spec.mount_height],
+                            Rotation.from_euler("z", rc.base_yaw).as_quat())
+    return Arm(client, spec, T_base)
+
+
 def joints_by_index(client, body: int) -> list[tuple]:
     """getJointInfo of every joint of ``body``, indexed by joint (= child link) index."""
     return [client.getJointInfo(body, j) for j in range(client.getNumJoints(body))]

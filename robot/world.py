@@ -20,7 +20,7 @@ from pybullet_utils import bullet_client
 from scipy.spatial.transform import Rotation
 
 from perception.transforms import invert, pose_dict, pose_to_matrix
-from robot.arm import Arm, load_robot_spec
+from robot.arm import mount_arm
 from robot.camera import Camera
 from robot.objects import ObjectModel, ObjectSetError
 from robot.scene import build_static_scene, load_static_scene
@@ -63,11 +63,7 @@ class World:
         c.setTimeStep(config.world.time_step)
         self.scene = build_static_scene(config.world)
         self.static_ids = load_static_scene(c, self.scene)
-        spec = load_robot_spec(config.robot.name)
-        rc = config.robot
-        T_base = pose_to_matrix([rc.base_position[0], rc.base_position[1], self.scene.table_height + spec.mount_height],
-                                Rotation.from_euler("z", rc.base_yaw).as_quat())
-        self.arm = Arm(c, spec, T_base)
+        self.arm = mount_arm(c, config, self.scene.table_height)
         self.camera = Camera(config.camera)
         self.objects: dict[str, PlacedObject] = {}
 
