@@ -124,6 +124,80 @@ generation:
     below_table: 0.005            # m, observed points lower than this under the support plane are dropped as noise
     min_points: 30                # fewer observed points is an error
 
+registration:
+  backend: fpfh_ransac_icp        # fpfh_ransac_icp | icp; fpfh_ransac_icp: initial scale, FPFH + RANSAC with scale, ICP (default, the paper's); icp: ICP only
+  fpfh_ransac_icp:
+    scale_method: visible_views   # visible_views | bbox_diagonal; initial scale of a canonical mesh: size of its visible side seen from the best-matching views, or the paper's ratio of bounding-box diagonals
+    scale_views: 64               # viewing directions tried for the visible-side scale
+    scale_best_views: 5           # closest-shape views whose median size ratio is the initial scale
+    scale_voxel: 0.006            # m, observed points are averaged on this voxel (area-uniform) for the visible-side scale and view matching
+    scale_range: 1.5              # the fitted scale stays within [1/r, r] times the initial scale
+    view_samples: 800             # mesh samples whose visibility is computed per view
+    mesh_samples: 12000           # area-uniform surface samples of the mesh
+    coarse_points: 500            # the coarse level (features, RANSAC, first ICP stage) uses the voxel that leaves about this many points on the mesh
+    min_coarse_voxel: 0.003       # m, smallest coarse voxel
+    fine_points: 1500             # the fine level (last ICP stage, fit quality) uses the voxel that leaves about this many points on the mesh
+    min_fine_voxel: 0.002         # m, smallest fine voxel
+    icp_distance: 0.02            # m, largest correspondence distance, first ICP iteration
+    icp_fine_distance: 0.005      # m, correspondence distance of the fine stage
+    icp_coarse_iterations: 10     # coarse-level iterations, distance shrinking to icp_fine_distance
+    icp_iterations: 6             # fine-level iterations
+    icp_tolerance: 2.0e-05          # m, a stage stops when no point moves more than this
+    backward_weight: 0.3          # ICP weight of the mesh-to-points term (visible mesh samples to their nearest observed points) against the points-to-mesh term
+    visible_min_cos: 0.3          # mesh samples seen more obliquely than this cosine (normal to line of sight) are left out of the mesh-to-points term: depth cameras lose them
+    rim_tolerance: 0.003          # m, a visible mesh sample this far (or half the level's spacing) across the normal from its nearest observed point starts to be pulled: the rim a depth camera loses
+    occlusion_every: 3            # ICP casts rays for the mesh's self-occlusion every this many iterations
+    refine_distance: 0.03         # m, first correspondence distance refining an observed-frame mesh
+    max_refine_motion: 0.03       # m, an observed-frame mesh whose surface the refinement moves further (RMS) is reported failed
+    inlier_distance: 0.005        # m, an observed point within this of the mesh surface is an inlier
+    min_fitness: 0.8              # fail below this fraction of inliers
+    max_rmse: 0.003               # m, fail above this RMS inlier distance
+    quality_points: 2000          # fitness and rmse are measured on at most this many of the observed points (evenly strided)
+    min_points: 30                # fewer observed points is an error
+    normal_radius: 2.5            # voxels, neighbourhood radius of normal estimation
+    normal_max_nn: 30             # at most this many neighbours for a normal
+    fpfh_radius: 5.0              # voxels, neighbourhood radius of the FPFH descriptor
+    fpfh_max_nn: 30               # at most this many neighbours for a descriptor
+    match_k: 3                    # a pair matches when each is among the other's match_k nearest features (1: strict mutual nearest neighbours)
+    ransac_max_iterations: 10000  # 3-correspondence samples drawn at most (fixed order: deterministic)
+    ransac_confidence: 0.999      # stop once an all-inlier sample was drawn with this probability
+    ransac_distance: 1.5          # voxels, a correspondence within this after the transform is an inlier
+    ransac_edge_similarity: 0.9   # a sample's three edge-length ratios agree to this factor (scale-invariant)
+    ransac_candidates: 20         # RANSAC's best hypotheses by correspondence inliers, each refit on its inliers, that join the search
+    view_hypotheses: 16           # views of the mesh with the most similar visible side each give 2 alignment hypotheses beside RANSAC's (0: RANSAC only, as in the paper)
+    probed_hypotheses: 24         # hypotheses best by points-to-mesh fitness that get probe_iterations of ICP
+    probe_points: 250             # probing works on the voxel that leaves about this many points on the mesh
+    probe_iterations: 6           # ICP iterations of each probed hypothesis before they are ranked by agreement
+    icp_starts: 2                 # best probed hypotheses that finish the coarse ICP stage; the best result wins
+  icp:
+    scale_method: visible_views   # visible_views | bbox_diagonal; initial scale of a canonical mesh: size of its visible side seen from the best-matching views, or the paper's ratio of bounding-box diagonals
+    scale_views: 64               # viewing directions tried for the visible-side scale
+    scale_best_views: 5           # closest-shape views whose median size ratio is the initial scale
+    scale_voxel: 0.006            # m, observed points are averaged on this voxel (area-uniform) for the visible-side scale and view matching
+    scale_range: 1.5              # the fitted scale stays within [1/r, r] times the initial scale
+    view_samples: 800             # mesh samples whose visibility is computed per view
+    mesh_samples: 12000           # area-uniform surface samples of the mesh
+    coarse_points: 500            # the coarse level (features, RANSAC, first ICP stage) uses the voxel that leaves about this many points on the mesh
+    min_coarse_voxel: 0.003       # m, smallest coarse voxel
+    fine_points: 1500             # the fine level (last ICP stage, fit quality) uses the voxel that leaves about this many points on the mesh
+    min_fine_voxel: 0.002         # m, smallest fine voxel
+    icp_distance: 0.02            # m, largest correspondence distance, first ICP iteration
+    icp_fine_distance: 0.005      # m, correspondence distance of the fine stage
+    icp_coarse_iterations: 10     # coarse-level iterations, distance shrinking to icp_fine_distance
+    icp_iterations: 6             # fine-level iterations
+    icp_tolerance: 2.0e-05          # m, a stage stops when no point moves more than this
+    backward_weight: 0.3          # ICP weight of the mesh-to-points term (visible mesh samples to their nearest observed points) against the points-to-mesh term
+    visible_min_cos: 0.3          # mesh samples seen more obliquely than this cosine (normal to line of sight) are left out of the mesh-to-points term: depth cameras lose them
+    rim_tolerance: 0.003          # m, a visible mesh sample this far (or half the level's spacing) across the normal from its nearest observed point starts to be pulled: the rim a depth camera loses
+    occlusion_every: 3            # ICP casts rays for the mesh's self-occlusion every this many iterations
+    refine_distance: 0.03         # m, first correspondence distance refining an observed-frame mesh
+    max_refine_motion: 0.03       # m, an observed-frame mesh whose surface the refinement moves further (RMS) is reported failed
+    inlier_distance: 0.005        # m, an observed point within this of the mesh surface is an inlier
+    min_fitness: 0.8              # fail below this fraction of inliers
+    max_rmse: 0.003               # m, fail above this RMS inlier distance
+    quality_points: 2000          # fitness and rmse are measured on at most this many of the observed points (evenly strided)
+    min_points: 30                # fewer observed points is an error
+
 grasping:
   sampler: antipodal              # antipodal | centroid; antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations
   antipodal:
@@ -155,6 +229,29 @@ grasping:
     min_height_above_table: 0.005 # m, the TCP is raised until the open fingers' lowest point is this far above the table
     clear_top: true               # raise the TCP until the palm is above the mesh's top (False: strictly at the centroid height, as the paper)
     top_margin: 0.005             # m, palm clearance above the mesh's top when clear_top
+
+bodies:
+  density: 500.0                  # kg/m^3, uniform density of a twin body (household objects: 400-600; water 1000)
+  min_mass: 0.01                  # kg, mass clamp, low end
+  max_mass: 3.0                   # kg, mass clamp, high end
+  lateral_friction: 0.8           # Coulomb friction coefficient
+  spinning_friction: 0.001        # m, torsional friction about the contact normal
+  rolling_friction: 0.001         # m, rolling resistance
+  visual_face_budget: 2000        # faces, the visual mesh is simplified to at most this
+  decomposition: coacd            # coacd | vhacd | hull; convex decomposition backend; falls back coacd -> vhacd -> hull
+  decompose_face_budget: 2000     # faces, the mesh handed to the decomposition is simplified to at most this (time grows with it)
+  decompose_timeout_s: 3.0        # s, time budget of one decomposition backend before falling back to the next
+  coacd_threshold: 0.08           # CoACD concavity threshold: lower keeps more detail with more parts (CoACD default 0.05)
+  coacd_max_convex_hull: 12       # parts, CoACD most convex parts after merging (-1: no limit)
+  coacd_resolution: 500           # samples, CoACD surface samples for the concavity metric (CoACD default 2000)
+  coacd_mcts_iterations: 30       # CoACD tree-search iterations per cut (default 150)
+  coacd_mcts_nodes: 10            # CoACD tree-search children per node (default 20)
+  coacd_mcts_max_depth: 2         # CoACD tree-search depth (default 3)
+  coacd_preprocess_mode: "off"     # off | auto | on; CoACD manifold remeshing; the repaired mesh is closed, so off (auto/on remesh: slower, coarser)
+  coacd_preprocess_resolution: 30 # voxels, CoACD remeshing grid when preprocessing
+  vhacd_resolution: 50000         # voxels, V-HACD voxel count (fallback backend)
+  max_hull_vertices: 64           # vertices, V-HACD most vertices per convex part
+  seed: 0                         # seed of CoACD's random search
 
 collision:
   exclusion_samples: 1000         # random configurations sampled to find the link pairs that always touch (computed once, cached)

@@ -47,6 +47,35 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gui", action="store_true", help="open the PyBullet window where a display exists")
     _common(run)
     run.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="benchmarks that print the paper's tables and write JSON",
+                           description="Benchmarks measured against the simulator's truth.", epilog=EPILOG)
+    bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
+    bp = bsub.add_parser("perception", help="Tables I and II: per-stage time, Chamfer and F-scores",
+                         description="For each object and trial a scene with that object alone at a random pose, "
+                                     "captured and perceived (a session record each under OUT/single/), then scenes "
+                                     "of 2-3 touching objects (OUT/cluttered/). Writes OUT/perception.json and "
+                                     "prints Tables I and II. Ablations through --set, e.g. "
+                                     "--set generation.backend=hull.", epilog=EPILOG)
+    bp.add_argument("--objects", type=Path, metavar="DIR", help="object set (default: built-in shapes)")
+    bp.add_argument("--trials", type=int, default=10, metavar="N", help="trials per object (default 10)")
+    bp.add_argument("--clutter-scenes", type=int, metavar="N", help="cluttered scenes (default: one per object)")
+    bp.add_argument("--prompt", default="", help="segmentation prompt (default: all objects)")
+    bp.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    _common(bp)
+    bp.set_defaults(func=cmd_bench_perception)
+
+    bl = bsub.add_parser("planning", help="RRT-Connect vs OMPL's RRTConnect on pick-and-place queries",
+                         description="Random feasible start-goal pairs from pick-and-place scenes (pre-grasp, lift, "
+                                     "over the bin, among object meshes and the bin walls), planned by ours and by "
+                                     "OMPL's RRTConnect with the same validity checker, range and resolution, in the "
+                                     "same run; every output re-checked densely. Writes OUT/planning.json.",
+                         epilog=EPILOG)
+    bl.add_argument("--objects", type=Path, metavar="DIR", help="object set (default: built-in shapes)")
+    bl.add_argument("--queries", type=int, default=100, metavar="N", help="queries (default 100)")
+    bl.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    _common(bl)
+    bl.set_defaults(func=cmd_bench_planning)
     return parser
 
 
@@ -67,6 +96,40 @@ def cmd_run(args) -> int:
     progress = Progress(args.quiet)
     path = run_session(config, out, seed=args.seed, objects=args.objects, gui=args.gui, progress=progress)
     print(path)
+    return 0
+
+
+def _models(objects: Path | None, out: Path):
+    from robot.objects import builtin_object_set, load_object_set
+    return load_object_set(objects) if objects is not None else builtin_object_set(out / "assets")
+
+
+def cmd_bench_perception(args) -> int:
+    from app.bench import perception as bench
+
+    config = load_config(args.config, args.set)
+    progress = Progress(args.quiet)
+    models = _models(args.objects, args.out)
+    progress(f"perception benchmark: {len(models)} objects x {args.trials} trials -> {args.out}")
+    result = bench.run(config, models, trials=args.trials, seed=args.seed, out=args.out, prompt=args.prompt,
+                       clutter_scenes=args.clutter_scenes, progress=progress)
+    label = ", ".join(args.set) or "defaults"
+    print(bench.format_tables(result["single"], f"Single objects ({label})"))
+    if result["cluttered"]:
+        print(bench.format_tables(result["cluttered"], f"Touching / occluding objects ({label})"))
+    print(f"\nwritten {args.out / 'perception.json'} ({result['seconds']:.0f} s)")
+    return 0
+
+
+def cmd_bench_planning(args) -> int:
+    from app.bench import planning as bench
+
+    config = load_config(args.config, args.set)
+    progress = Progress(args.quiet)
+    models = _models(args.objects, args.out)
+    result = bench.run(config, queries=args.queries, seed=args.seed, out=args.out, progress=progress, models=models)
+    print(bench.format_table(result))
+    print(f"\nwritten {args.out / 'planning.json'}")
     return 0
 
 

@@ -28,7 +28,9 @@ from perception.depth import DepthConfig
 from perception.generation.completion import CompletionConfig
 from perception.generation.hull import HullConfig
 from perception.params import spec
+from perception.registration import FpfhRansacIcpConfig, IcpConfig
 from perception.segmentation import SegmentationConfig
+from robot.bodies import BodyConfig
 from robot.collision import CollisionConfig
 
 ROOT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
@@ -132,6 +134,14 @@ class GenerationConfig:
 
 
 @dataclass(frozen=True)
+class RegistrationConfig:
+    backend: Literal["fpfh_ransac_icp", "icp"] = field(default="fpfh_ransac_icp", metadata=spec(
+        doc="fpfh_ransac_icp: initial scale, FPFH + RANSAC with scale, ICP (default, the paper's); icp: ICP only"))
+    fpfh_ransac_icp: FpfhRansacIcpConfig = FpfhRansacIcpConfig()
+    icp: IcpConfig = IcpConfig()
+
+
+@dataclass(frozen=True)
 class GraspingConfig:
     sampler: Literal["antipodal", "centroid"] = field(default="antipodal", metadata=spec(
         doc="antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations"))
@@ -153,7 +163,9 @@ class Config:
     segmentation: SegmentationConfig = SegmentationConfig()
     depth: DepthConfig = DepthConfig()
     generation: GenerationConfig = GenerationConfig()
+    registration: RegistrationConfig = RegistrationConfig()
     grasping: GraspingConfig = GraspingConfig()
+    bodies: BodyConfig = BodyConfig()
     collision: CollisionConfig = CollisionConfig()
     planning: PlanningConfig = PlanningConfig()
     session: SessionConfig = SessionConfig()

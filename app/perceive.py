@@ -1,0 +1,124 @@
+"""Perception of one frame: segmentation -> depth refinement -> mesh generation -> registration,
+in that order, each stage chosen by its section of the config; and writing the result into the
+session record (objects/<id>/perception.json, mask.png, mesh_world.obj).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.depth import DEPTH
+from perception.frame import Frame
+from perception.generation import GENERATORS, Observation
+from perception.registration import REGISTRATION
+from perception.segmentation import SEGMENTERS
+from perception.types import Detection, GeneratedMesh, RegisteredMesh
+
+STAGES = ("segmentation", "depth", "generation", "registration")
+
+
+@dataclass
+class PerceivedObject:
+    """One object through perception; ``registered`` is None when a stage failed (see ``reason``)."""
+
+    detection: Detection
+    generated: GeneratedMesh | None = None
+    registered: RegisteredMesh | None = None
+    timings_ms: dict = field(default_factory=dict)
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.registered is not None and self.registered.success
+
+
+@dataclass
+class PerceptionResult:
+    objects: list[PerceivedObject]
+    message: str
+    segmentation_ms: float
+
+
+def workspace_bounds(config) -> np.ndarray:
+    """(2, 3) world bounds where objects may stand: the calibrated workspace, grown by 5 cm, from
+    the table top up to 40 cm above it."""
+    w = config.world
+    h = w.table_height
+    return np.array([[w.workspace_x[0] - 0.05, w.workspace_y[0] - 0.05, h - 0.01],
+                     [w.workspace_x[1] + 0.05, w.workspace_y[1] + 0.05, h + 0.40]])
+
+
+def _backend(section):
+    """The chosen backend's name and its own parameter section (the stage's section for a backend
+    without parameters of its own, such as the raw sensor depth)."""
+    return section.backend, getattr(section, section.backend, section)
+
+
+def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np.ndarray | None = None,
+             exclude_ids: set[int] | None = None) -> PerceptionResult:
+    """Run every perception stage on ``frame`` for the objects the prompt selects.
+
+    ``truth`` (the simulator's segmentation buffer) and ``exclude_ids`` are used only by the oracle
+    segmentation, a debugging backend.
+    """
+    name, params = _backend(config.segmentation)
+    t0 = time.perf_counter()
+    seg = SEGMENTERS[name](frame, prompt, params, workspace=workspace_bounds(config), truth=truth,
+                           exclude_ids=exclude_ids or set())
+    seg_ms = 1000 * (time.perf_counter() - t0)
+    objects = [perceive_detection(frame, d, config, seed=seed, table_plane=seg.table_plane, segmentation_ms=seg_ms)
+               for d in seg.detections]
+    return PerceptionResult(objects, seg.message, seg_ms)
+
+
+def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int = 0, table_plane=None,
+                       segmentation_ms: float = 0.0) -> PerceivedObject:
+    """Depth, generation and registration for one detection; failures are kept with their reason."""
+    out = PerceivedObject(detection, timings_ms={"segmentation": segmentation_ms})
+
+    def timed(stage, fn, *args, **kw):
+        t = time.perf_counter()
+        try:
+            return fn(*args, **kw)
+        finally:
+            out.timings_ms[stage] = 1000 * (time.perf_counter() - t)
+
+    try:
+        dname, dparams = _backend(config.depth)
+        refined = timed("depth", DEPTH[dname], frame, detection.mask, dparams)
+        # the object's refined depth inside its mask, the sensor's outside: generation tests its
+        # candidates against the free space the camera saw around the object too
+        depth = np.where(detection.mask, refined, frame.depth).astype(np.float32)
+        points, _ = Frame(frame.rgb, refined, frame.K, frame.T_world_camera).points_world(detection.mask)
+        obs = Observation(points=points, T_world_camera=frame.T_world_camera, K=frame.K, mask=detection.mask,
+                          depth=depth, table_height=config.world.table_height, table_plane=table_plane)
+        gname, gparams = _backend(config.generation)
+        out.generated = timed("generation", GENERATORS[gname], obs, gparams)
+        rname, rparams = _backend(config.registration)
+        out.registered = timed("registration", REGISTRATION[rname], out.generated, points, rparams, seed=seed,
+                               T_world_camera=frame.T_world_camera)
+        if not out.registered.success:
+            out.reason = f"registration failed: {out.registered.reason}"
+    except ValueError as e:  # stages raise ValueError for input they cannot use (too few points, ...)
+        out.reason = str(e)
+    out.timings_ms["total"] = sum(v for k, v in out.timings_ms.items() if k in STAGES)
+    return out
+
+
+def record_perceived(rec, object_id: str, frame_id: str, p: PerceivedObject) -> None:
+    """Write perception.json, mask.png and (when registered) mesh_world.obj for one object."""
+    d = p.detection
+    data = {"frame": frame_id, "label": d.label, "score": float(d.score), "timings_ms": p.timings_ms,
+            "detection": d.to_dict(), "oracle": d.source == "oracle",
+            "generation": None if p.generated is None else {"method": p.generated.method, "frame": p.generated.frame},
+            "registration": None if p.registered is None else p.registered.to_dict(),
+            "ok": p.ok, "reason": p.reason}
+    rec.write_mask(object_id, d.mask)
+    if p.registered is not None:
+        path = rec.object_dir(object_id) / "mesh_world.obj"
+        tmp = path.with_suffix(".obj.tmp")
+        p.registered.mesh.export(tmp, file_type="obj")
+        tmp.replace(path)
+    rec.write_object_json(object_id, "perception.json", data)

@@ -1,0 +1,87 @@
+"""Perception of a frame through the configured stages, and one smoke test over every registered
+backend of every stage."""
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from app.config import Config
+from app.perceive import perceive, record_perceived
+from app.record import SessionReader, SessionWriter, object_id
+from perception.depth import DEPTH
+from perception.generation import GENERATORS
+from perception.metrics import surface_metrics
+from perception.registration import REGISTRATION
+from perception.segmentation import SEGMENTERS
+from perception.transforms import dict_to_matrix
+from robot.objects import builtin_object_set
+from robot.world import World
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    models = {m.name: m for m in builtin_object_set(tmp_path_factory.mktemp("assets"))}
+    world = World(Config())
+    rng = np.random.default_rng(5)
+    world.place_objects([models["cracker_box"], models["soup_can"]], 2, rng)
+    frame, render = world.capture(rng, "000")
+    yield world, frame, render
+    world.close()
+
+
+def truth_of(world, name, frame_id="000"):
+    obj = world.objects[name]
+    mesh = obj.model.true_mesh()
+    mesh.apply_transform(dict_to_matrix(obj.poses[frame_id]))
+    return mesh
+
+
+def exclude(world):
+    return {world.arm.body, *world.static_ids.values()}
+
+
+def test_default_pipeline_finds_and_reconstructs_both(scene):
+    world, frame, render = scene
+    result = perceive(frame, Config(), "", truth=render.body, exclude_ids=exclude(world))
+    assert len(result.objects) == 2 and all(p.ok for p in result.objects)
+    for name in world.objects:
+        true = truth_of(world, name)
+        best = max(surface_metrics(p.registered.mesh, true)["f_5mm"] for p in result.objects)
+        assert best > 60, name
+    for p in result.objects:
+        assert set(p.timings_ms) == {"segmentation", "depth", "generation", "registration", "total"}
+
+
+def test_prompt_selects_and_reports_no_match(scene):
+    world, frame, render = scene
+    result = perceive(frame, Config(), "purple")
+    assert result.objects == [] and "purple" in result.message
+
+
+@pytest.mark.parametrize("seg,depth,gen,reg", list(itertools.product(SEGMENTERS, DEPTH, GENERATORS, REGISTRATION)))
+def test_every_registered_backend_runs(scene, seg, depth, gen, reg):
+    world, frame, render = scene
+    cfg = Config().replace({"segmentation.backend": seg, "depth.backend": depth, "generation.backend": gen,
+                            "registration.backend": reg})
+    result = perceive(frame, cfg, "", truth=render.body, exclude_ids=exclude(world))
+    assert len(result.objects) == 2
+    for p in result.objects:
+        assert p.registered is not None and p.registered.mesh.is_watertight, p.reason
+        assert p.detection.source == seg
+
+
+def test_record_marks_the_oracle_and_keeps_failures(scene, tmp_path):
+    world, frame, render = scene
+    cfg = Config().replace({"segmentation.backend": "oracle"})
+    result = perceive(frame, cfg, "", truth=render.body, exclude_ids=exclude(world))
+    with SessionWriter(tmp_path / "s", seed=0, config=cfg.to_dict(), robot="xarm6", camera=world.camera.info()) as rec:
+        for k, p in enumerate(result.objects):
+            record_perceived(rec, object_id(k), "000", p)
+    r = SessionReader(tmp_path / "s")
+    for oid in r.object_ids():
+        pj = r.object_json(oid, "perception.json")
+        assert pj["oracle"] is True and pj["frame"] == "000"
+        assert set(pj["registration"]) >= {"scale", "T_world_mesh", "fitness", "rmse"}
+        assert "total" in pj["timings_ms"] and r.mask(oid).any()
+        assert (tmp_path / "s" / "objects" / oid / "mesh_world.obj").exists()
