@@ -48,10 +48,8 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from perception.transforms import invert, pose_to_matrix
-from robot.arm import mount_arm
 from robot.bodies import BodyError, TwinBody, read_obj_parts
-from robot.scene import build_static_scene, load_static_scene
-from robot.world import connect
+from robot.world import build_simulation
 
 EVENTS = ("added", "removed", "moved")
 #: m, Bullet's collision margin for twin bodies. Its default (1 mm) inflates every convex part, so
@@ -81,13 +79,7 @@ class Twin:
 
     def __init__(self, config, gui: bool = False):
         self.config = config
-        self.client = connect(gui)
-        c = self.client
-        c.setGravity(0, 0, config.world.gravity)
-        c.setTimeStep(config.world.time_step)
-        self.scene = build_static_scene(config.world)
-        self.static_ids = load_static_scene(c, self.scene)
-        self.arm = mount_arm(c, config, self.scene.table_height)
+        self.client, self.scene, self.static_ids, self.arm = build_simulation(config, gui)
         self._bodies: dict[str, _Entry] = {}
         self._observers: list[Callable[[str, str], None]] = []
         self._protected: set[str] = set()  # bodies a saved() block's state includes

@@ -36,6 +36,17 @@ def connect(gui: bool = False):
     return client
 
 
+def build_simulation(config, gui: bool = False):
+    """A new client with gravity and time step from ``config.world``, the table and bin, and the
+    robot: what the world and the twin share. Returns (client, scene, static body ids, arm)."""
+    client = connect(gui)
+    client.setGravity(0, 0, config.world.gravity)
+    client.setTimeStep(config.world.time_step)
+    scene = build_static_scene(config.world)
+    static_ids = load_static_scene(client, scene)
+    return client, scene, static_ids, mount_arm(client, config, scene.table_height)
+
+
 @dataclass
 class PlacedObject:
     """A true object in the world: unique name, its model, body id and the recorded poses."""
@@ -57,13 +68,7 @@ class World:
 
     def __init__(self, config, gui: bool = False):
         self.config = config
-        self.client = connect(gui)
-        c = self.client
-        c.setGravity(0, 0, config.world.gravity)
-        c.setTimeStep(config.world.time_step)
-        self.scene = build_static_scene(config.world)
-        self.static_ids = load_static_scene(c, self.scene)
-        self.arm = mount_arm(c, config, self.scene.table_height)
+        self.client, self.scene, self.static_ids, self.arm = build_simulation(config, gui)
         self.camera = Camera(config.camera)
         self.objects: dict[str, PlacedObject] = {}
 
