@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -26,12 +27,33 @@ from robot.objects import ObjectModel, ObjectSetError
 from robot.scene import build_static_scene, load_static_scene
 
 
+@contextmanager
+def _quiet_stdout():
+    """Silence the process's C-level standard output (file descriptor 1) for a moment."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # captured or replaced stdout: nothing to silence
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
 def connect(gui: bool = False):
     """A new BulletClient: GUI when asked and a display exists, otherwise DIRECT."""
     if gui and not (os.environ.get("DISPLAY") or sys.platform == "darwin"):
         warnings.warn("--gui: no display found, running headless (DIRECT)")
         gui = False
-    client = bullet_client.BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+    with _quiet_stdout():  # PyBullet's C code prints "argv[0]=" on every connect
+        client = bullet_client.BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
     client.setAdditionalSearchPath(pybullet_data.getDataPath())
     return client
 
