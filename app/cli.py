@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--objects", type=Path, metavar="DIR", help="object set (default: built-in shapes)")
     bp.add_argument("--trials", type=int, default=10, metavar="N", help="trials per object (default 10)")
     bp.add_argument("--clutter-scenes", type=int, metavar="N", help="cluttered scenes (default: one per object)")
+    bp.add_argument("--hard-trials", type=int, default=3, metavar="N",
+                    help="trials of each hard case: strawberry-sized, thin flat, dark, at the image border (default 3)")
     bp.add_argument("--prompt", default="", help="segmentation prompt (default: all objects)")
     bp.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     _common(bp)
@@ -112,11 +114,13 @@ def cmd_bench_perception(args) -> int:
     models = _models(args.objects, args.out)
     progress(f"perception benchmark: {len(models)} objects x {args.trials} trials -> {args.out}")
     result = bench.run(config, models, trials=args.trials, seed=args.seed, out=args.out, prompt=args.prompt,
-                       clutter_scenes=args.clutter_scenes, progress=progress)
+                       clutter_scenes=args.clutter_scenes, hard_trials=args.hard_trials, progress=progress)
     label = ", ".join(args.set) or "defaults"
     print(bench.format_tables(result["single"], f"Single objects ({label})"))
     if result["cluttered"]:
         print(bench.format_tables(result["cluttered"], f"Touching / occluding objects ({label})"))
+    if result["hard"]:
+        print(bench.format_tables(result["hard"], f"Hard cases ({label})"))
     print(f"\nwritten {args.out / 'perception.json'} ({result['seconds']:.0f} s)")
     return 0
 

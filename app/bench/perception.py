@@ -2,7 +2,9 @@
 
 For each object and trial a scene holds that object alone at a random pose on the table; it is
 captured and perceived, and written as a session record under ``OUT/single/``. Then scenes of two
-or three objects touching or occluding each other (``OUT/cluttered/``), reported separately.
+or three objects touching or occluding each other (``OUT/cluttered/``) and hard cases — a
+strawberry-sized object, a thin flat one, a dark one, an object at the image border partly out of
+view (``OUT/hard/``) — each reported separately.
 ``OUT/perception.json`` holds per-object and mean figures; the terminal shows Table I (per-stage
 time, mean ± std) and Table II (Chamfer, F@2cm, F@5mm, component time, peak memory: the peak of
 the Python and numpy allocations during perception, traced in a second, untimed pass on each
@@ -24,7 +26,16 @@ from app.record import SessionWriter, frame_id, object_id, write_json_atomic
 from perception.metrics import surface_metrics
 from perception.transforms import dict_to_matrix
 from robot.objects import ObjectModel
+from robot.shapes import ShapeSpec, write_object
 from robot.world import World
+
+#: Hard cases: a strawberry-sized object, a thin flat one, a dark one (and, see _border_config,
+#: an object at the image border, partly out of view).
+HARD_CASES = (
+    ShapeSpec("strawberry", "can", (0.014, 0.032), (0.8, 0.1, 0.15, 1.0), 0.02),
+    ShapeSpec("thin_flat_box", "box", (0.12, 0.08, 0.012), (0.2, 0.5, 0.8, 1.0), 0.08),
+    ShapeSpec("dark_box", "box", (0.07, 0.05, 0.11), (0.04, 0.04, 0.05, 1.0), 0.3),
+)
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -102,6 +113,43 @@ def _scene(config, models: list[ObjectModel], n: int, rng, out: Path, seed: int,
         return rows
 
 
+def _border_config(config, world_camera, table_height: float):
+    """Config whose workspace is a 6 cm square on the table where the image's left border falls,
+    so the object placed there is partly out of view."""
+    K, T = world_camera.K, world_camera.T_world_camera
+    v = world_camera.height / 2
+    ray = np.linalg.inv(K) @ np.array([0.5, v, 1.0])
+    d = T[:3, :3] @ ray
+    t = (table_height + 0.02 - T[2, 3]) / d[2]
+    p = T[:3, 3] + t * d
+    return config.replace({"world.workspace_x": [p[0] - 0.03, p[0] + 0.03], "world.workspace_y": [p[1] - 0.03, p[1] + 0.03],
+                           "objects.max_placement_tries": 200})
+
+
+def hard_cases(config, models: list[ObjectModel], *, trials: int, seed: int, out: Path, prompt: str,
+               progress: Callable[[str], None]) -> list[dict]:
+    """Scenes of the hard cases alone, and of an object of the set at the image border."""
+    rows = []
+    cases = [ObjectModel(s.name, write_object(s, out / "assets_hard" / s.name).resolve()) for s in HARD_CASES]
+    single = config.replace({"objects.n_objects": 1})
+    for t in range(trials):
+        for k, model in enumerate(cases):
+            rng = np.random.default_rng([seed, 2000 + k, t])
+            rows += _scene(single, [model], 1, rng, out / "hard" / f"{model.name}_{t:02d}", seed, prompt, False)
+        with World(single) as w:
+            border = _border_config(single, w.camera, w.scene.table_height)
+        rng = np.random.default_rng([seed, 3000, t])
+        model = models[t % len(models)]
+        try:
+            for r in _scene(border, [model], 1, rng, out / "hard" / f"border_{model.name}_{t:02d}", seed, prompt, False):
+                r["object"] = f"border:{model.name}"
+                rows.append(r)
+        except RuntimeError as e:
+            progress(f"border scene with {model.name} skipped: {e}")
+        progress(f"hard cases, trial {t + 1}/{trials}")
+    return rows
+
+
 def _stats(values) -> dict:
     v = np.asarray([x for x in values if x is not None], float)
     if len(v) == 0:
@@ -151,7 +199,8 @@ def format_tables(summary: dict, title: str) -> str:
 
 
 def run(config, models: list[ObjectModel], *, trials: int, seed: int, out: Path, prompt: str = "",
-        clutter_scenes: int | None = None, progress: Callable[[str], None] = lambda m: None) -> dict:
+        clutter_scenes: int | None = None, hard_trials: int = 3,
+        progress: Callable[[str], None] = lambda m: None) -> dict:
     """Run the benchmark; returns (and writes to OUT/perception.json) the figures."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -178,8 +227,11 @@ def run(config, models: list[ObjectModel], *, trials: int, seed: int, out: Path,
             progress(f"cluttered scene {k + 1}/{n_clutter} ({', '.join(m.name for m in pick)})")
         except RuntimeError as e:  # could not place them touching: say so, go on
             progress(f"cluttered scene {k + 1}/{n_clutter} skipped: {e}")
+    hard = hard_cases(config, models, trials=hard_trials, seed=seed, out=out, prompt=prompt,
+                      progress=progress) if hard_trials > 0 else []
     result = {"single": summarise(single), "cluttered": summarise(clutter) if clutter else None,
-              "rows": {"single": single, "cluttered": clutter}, "trials": trials, "seed": seed,
+              "hard": summarise(hard) if hard else None,
+              "rows": {"single": single, "cluttered": clutter, "hard": hard}, "trials": trials, "seed": seed,
               "config": config.to_dict(), "seconds": time.perf_counter() - t0,
               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     write_json_atomic(out / "perception.json", result)

@@ -5,7 +5,7 @@ from app.cli import main
 
 def test_bench_perception_writes_tables_and_records(tmp_path, capsys):
     out = tmp_path / "b"
-    assert main(["bench", "perception", "--trials", "1", "--clutter-scenes", "1", "--out", str(out), "--quiet",
+    assert main(["bench", "perception", "--trials", "1", "--clutter-scenes", "1", "--hard-trials", "1", "--out", str(out), "--quiet",
                  "--set", "generation.backend=hull"]) == 0
     printed = capsys.readouterr().out
     assert "Table I" in printed and "Table II" in printed and "generation.backend=hull" in printed
@@ -16,5 +16,8 @@ def test_bench_perception_writes_tables_and_records(tmp_path, capsys):
         assert mean[key]["n"] > 0
     assert 0 <= mean["f_2cm"]["mean"] <= 100
     assert data["cluttered"]["n"] >= 2
+    hard = {r["object"] for r in data["rows"]["hard"]}
+    assert {"strawberry", "thin_flat_box", "dark_box"} <= hard and any(h.startswith("border:") for h in hard)
+    assert "Hard cases" in printed
     one = sorted((out / "single").iterdir())[0]
     assert (one / "session.json").exists() and (one / "objects" / "obj_000" / "perception.json").exists()
