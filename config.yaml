@@ -229,6 +229,30 @@ grasping:
     min_height_above_table: 0.005 # m, the TCP is raised until the open fingers' lowest point is this far above the table
     clear_top: true               # raise the TCP until the palm is above the mesh's top (False: strictly at the centroid height, as the paper)
     top_margin: 0.005             # m, palm clearance above the mesh's top when clear_top
+  validation:
+    collision_margin: 0.001       # m, the table, bin and other bodies (and the target, for the arm's approach) are grown by this clearance
+    lift_height: 0.1              # m, straight lift after the grasp
+    approach_step: 0.01           # m, TCP spacing of the IK'd states along the approach and the lift
+    ik_position_tolerance: 0.005  # m, largest FK position residual accepted
+    ik_rotation_tolerance_deg: 2.0 # deg, largest FK rotation residual accepted
+    ik_iterations: 80             # damped-least-squares iterations from a distant seed (from the previous state: a quarter)
+    ik_restarts: 4                # random seeds tried for the pre-grasp after the home configuration
+    max_joint_jump_deg: 30.0      # deg, largest joint change between consecutive approach or lift states
+    physics_trials: 24            # physics trials at most per validation, in score order
+    physics_stop_after: 0         # stop the trials once this many held (0: no early stop)
+    squeeze: 0.01                 # m, the gripper is commanded to the grasp width minus this (a position target inside the object, under grip_force): commanding it fully closed makes the xArm's simulated fingers, which lack the real closed linkage, tilt and pinch with their tips
+    trial_mass_scale: 2.0         # the target's mass (and inertia) is scaled by this during the trial: a twin body's density is a guess (500 kg/m^3 by default; household objects span ~200-2500)
+    trial_friction: 0.5           # the target's lateral friction during the trial, at most its own (0: its own): a pessimistic guess
+    grip_force: 0.0               # N, force per gripper joint while closing (0: the robot's gripper.force)
+    close_time: 0.25              # s, simulated time to close the gripper
+    lift_time: 0.25               # s, simulated time of the lift
+    shake_amplitude: 0.01         # m, radius of the TCP's horizontal circles while shaking
+    shake_angle_deg: 8.0          # deg, amplitude of the TCP's twist about the approach axis while shaking
+    shake_frequency: 4.0          # Hz, shake frequency: peak acceleration amplitude x (2 pi f)^2 (0.63 g at 1 cm, 4 Hz)
+    shake_cycles: 1               # shake periods
+    settle_time: 0.05             # s, simulated time held still after the lift and after the shake
+    hold_tolerance: 0.01          # m, largest object displacement relative to the TCP that still counts as held
+    seed: 0                       # seed of the IK restarts
 
 bodies:
   density: 500.0                  # kg/m^3, uniform density of a twin body (household objects: 400-600; water 1000)
@@ -270,6 +294,14 @@ planning:
   velocity_scale: 1.0         # fraction of the robot's joint velocity limits
   acceleration_scale: 1.0     # fraction of the robot's joint acceleration limits
   dt: 0.01                    # s, trajectory sampling period
+
+sandbox:
+  image_width: 800                # px, grasps.png width
+  image_height: 600               # px, grasps.png height
+  fov_deg: 40.0                   # deg, vertical field of view of the virtual camera
+  view_margin: 0.01               # m, space kept around the bounding sphere of the object and the drawn grasps
+  draw_valid: 5                   # best valid grasps drawn (green, numbered)
+  draw_invalid: 4                 # best-scoring rejected grasps (a check failed) drawn (red, thin)
 
 session:
   out_root: sessions          # folder for timestamped sessions when --out is not given

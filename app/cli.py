@@ -48,6 +48,20 @@ def build_parser() -> argparse.ArgumentParser:
     _common(run)
     run.set_defaults(func=cmd_run)
 
+    sb = sub.add_parser("sandbox", help="sample and validate grasps on one object in the twin",
+                        description="Put one object on the table in the twin, sample grasps, validate each (FCL "
+                                    "collision, IK reachability, a physics trial), print a ranked table, write "
+                                    "OUT/grasps.json (every candidate) and OUT/grasps.png.", epilog=EPILOG)
+    src = sb.add_mutually_exclusive_group(required=True)
+    src.add_argument("--object", type=Path, metavar="DIR", help="an object folder holding model.urdf")
+    src.add_argument("--mesh", type=Path, metavar="FILE", help="a mesh file in metres (placed resting on the table)")
+    src.add_argument("--session", type=Path, metavar="S", help="a session record (with --object-id)")
+    sb.add_argument("--object-id", metavar="K", help="the perceived object of --session, e.g. obj_000")
+    sb.add_argument("--candidates", type=int, default=64, metavar="N", help="grasps sampled (default 64)")
+    sb.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    _common(sb)
+    sb.set_defaults(func=cmd_sandbox)
+
     bench = sub.add_parser("bench", help="benchmarks that print the paper's tables and write JSON",
                            description="Benchmarks measured against the simulator's truth.", epilog=EPILOG)
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")
@@ -78,6 +92,17 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     _common(bl)
     bl.set_defaults(func=cmd_bench_planning)
+
+    bg = bsub.add_parser("grasp", help="twin-validated grasps executed on the true objects in the world",
+                         description="For each object at random poses, the best twin-validated grasp is executed "
+                                     "in the world on the true object (same pose) and judged by whether it lifts. "
+                                     "Writes OUT/grasp.json and prints twin-world agreement, lift success and "
+                                     "validation time with and without the physics trial.", epilog=EPILOG)
+    bg.add_argument("--objects", type=Path, metavar="DIR", help="object set (default: built-in shapes)")
+    bg.add_argument("--trials", type=int, default=10, metavar="N", help="poses per object (default 10)")
+    bg.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    _common(bg)
+    bg.set_defaults(func=cmd_bench_grasp)
     return parser
 
 
@@ -125,6 +150,31 @@ def cmd_bench_perception(args) -> int:
     return 0
 
 
+def cmd_sandbox(args) -> int:
+    from app.sandbox import SandboxError, format_table, run_sandbox
+
+    if args.session is not None and not args.object_id:
+        raise SandboxError("--session needs --object-id K (e.g. obj_000)")
+    config = load_config(args.config, args.set)
+    result = run_sandbox(config, object_dir=args.object, mesh=args.mesh, session=args.session,
+                         object_id=args.object_id, candidates=args.candidates, seed=args.seed, out=args.out,
+                         progress=Progress(args.quiet))
+    print(format_table(result))
+    print(f"\nwritten {args.out / 'grasps.json'} and {args.out / 'grasps.png'}")
+    return 0
+
+
+def cmd_bench_grasp(args) -> int:
+    from app.bench import grasp as bench
+
+    config = load_config(args.config, args.set)
+    models = _models(args.objects, args.out)
+    result = bench.run(config, models, trials=args.trials, seed=args.seed, out=args.out, progress=Progress(args.quiet))
+    print(bench.format_table(result))
+    print(f"\nwritten {args.out / 'grasp.json'}")
+    return 0
+
+
 def cmd_bench_planning(args) -> int:
     from app.bench import planning as bench
 
@@ -138,13 +188,15 @@ def cmd_bench_planning(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from app.sandbox import SandboxError
+    from robot.bodies import BodyError
     from robot.objects import ObjectSetError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, RecordError, ObjectSetError) as e:
+    except (ConfigError, RecordError, ObjectSetError, SandboxError, BodyError) as e:
         print(f"twinpick: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

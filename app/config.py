@@ -23,7 +23,9 @@ from typing import Any, Literal, Mapping
 
 import yaml
 
+from app.sandbox import SandboxConfig
 from grasping.samplers import AntipodalConfig, CentroidConfig
+from grasping.validation import ValidationConfig
 from perception.depth import DepthConfig
 from perception.generation.completion import CompletionConfig
 from perception.generation.hull import HullConfig
@@ -147,6 +149,7 @@ class GraspingConfig:
         doc="antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations"))
     antipodal: AntipodalConfig = AntipodalConfig()
     centroid: CentroidConfig = CentroidConfig()
+    validation: ValidationConfig = ValidationConfig()
 
 
 @dataclass(frozen=True)
@@ -168,6 +171,7 @@ class Config:
     bodies: BodyConfig = BodyConfig()
     collision: CollisionConfig = CollisionConfig()
     planning: PlanningConfig = PlanningConfig()
+    sandbox: SandboxConfig = SandboxConfig()
     session: SessionConfig = SessionConfig()
 
     def to_dict(self) -> dict:

@@ -1,0 +1,258 @@
+"""``twinpick bench grasp``: do grasps validated in the twin lift the true object in the world?
+
+Per object and trial, with perfect perception (the sandbox's setting):
+
+1. **World**: the true object (its URDF, :class:`robot.world.World`) is placed at a random,
+   settled pose on the table (:meth:`~robot.world.World.place_objects`: upright or lying, per
+   ``objects.upright_probability``); its base-link pose there is the truth.
+2. **Twin**: a body made from the object's true visual mesh at that pose
+   (:func:`robot.bodies.make_body`, :class:`robot.twin.Twin`).
+3. **Grasps**: the configured sampler on the same mesh, ``candidates`` of them, with the gripper's
+   measured dimensions; validated in the twin twice, timed: without the physics trial, then with
+   it (:mod:`grasping.validation`; the models are built once for the whole run, their setup is
+   timed apart).
+4. **Execution in the world**: the best twin-validated grasp (first valid in score order) and,
+   for agreement, the best-scoring candidate that failed only the physics trial (if any). The arm
+   is reset to the pre-grasp configuration, follows the IK approach path under position control
+   (:meth:`robot.arm.Arm.command`, stepping until each state is reached), closes the gripper
+   under force as the trial did (:func:`grasping.validation.closing_drive`), follows the IK lift
+   path (``lift_height``, 10 cm) and holds ``HOLD_SECONDS``. It **lifts** when the object's z rose
+   by at least ``LIFT_SUCCESS_FRACTION`` of the lift (8 of 10 cm) and it still touches both fingers.
+   The world is restored (``saveState`` / ``restoreState``) after each execution.
+
+Figures: **lift success** = lifted / trials with a valid grasp (and over all trials);
+**twin-world agreement** = executed candidates whose physics verdict in the twin matches the
+world's outcome; validation time (median, p95) with and without the physics trial; valid
+candidates per trial. An **unseen** mesh (the built-in soup can's visual mesh, never in the dev
+set) is validated once to count the candidates passing every check.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from app.record import write_json_atomic
+from app.sandbox import body_config, resting_pose, sampler_of, validation_config
+from grasping.gripper import GripperModel
+from grasping.validation import GraspResult, GraspValidator, closing_drive
+from perception.transforms import invert, pose_dict, transform_points
+from robot.bodies import make_body
+from robot.objects import ObjectModel
+from robot.shapes import BUILTIN_SHAPES, visual_mesh
+from robot.twin import Twin
+from robot.world import World
+
+#: s, the lifted object is held this long before it is judged.
+HOLD_SECONDS = 1.0
+#: the object must rise this fraction of the lift height.
+LIFT_SUCCESS_FRACTION = 0.8
+#: rad, a commanded arm state counts as reached within this (largest joint error) ...
+REACH_TOLERANCE = 0.01
+#: s, ... or after this long.
+REACH_TIMEOUT = 0.5
+CANDIDATES = 64
+UNSEEN_SHAPE = "soup_can"
+
+
+def execute(world: World, name: str, result: GraspResult, gripper: GripperModel, validation_cfg,
+            hold_seconds: float = HOLD_SECONDS) -> dict:
+    """Execute a validated grasp on the world's object ``name``; the world is restored afterwards.
+
+    Returns {"lifted": bool, "rise": m, "touching": [bool, bool], "offset_tcp": (3,) object origin
+    in the TCP frame after the hold, m}.
+    """
+    arm, client = world.arm, world.client
+    dt = world.config.world.time_step
+    g = arm.spec.gripper
+    force = validation_cfg.grip_force or g.force
+    body = world.objects[name].body
+    fingers = [arm.link_index[f] for f in gripper.finger_links]
+    state = client.saveState()
+    try:
+        arm.reset(result.q_pregrasp, g.open)
+        arm.command(result.q_pregrasp)
+        arm.command_gripper(g.open, force)
+        z0 = world.object_pose(name)[2, 3]
+        for q in result.approach[1:]:
+            _drive_to(world, q, dt)
+        arm.command_gripper(closing_drive(gripper, result.grasp, validation_cfg), force)
+        world.step(max(1, round(validation_cfg.close_time / dt)))
+        for q in result.lift_path[1:]:
+            _drive_to(world, q, dt)
+        world.step(max(1, round(hold_seconds / dt)))
+        T_obj = world.object_pose(name)
+        rise = float(T_obj[2, 3] - z0)
+        touching = [bool(client.getContactPoints(bodyA=arm.body, bodyB=body, linkIndexA=f)) for f in fingers]
+        T_tcp = arm.link_pose(arm.ee_index) @ arm.T_ee_tcp
+        offset = transform_points(invert(T_tcp), T_obj[None, :3, 3])[0]
+    finally:
+        client.restoreState(stateId=state)
+        client.removeState(state)
+        arm.command(arm.q())  # PyBullet's state holds no motor targets: hold what was restored
+        arm.command_gripper(g.open, force)
+    lifted = rise >= LIFT_SUCCESS_FRACTION * validation_cfg.lift_height and all(touching)
+    return {"lifted": bool(lifted), "rise": rise, "touching": touching, "offset_tcp": offset.tolist()}
+
+
+def _drive_to(world: World, q: np.ndarray, dt: float) -> None:
+    arm = world.arm
+    arm.command(q)
+    for _ in range(max(1, int(REACH_TIMEOUT / dt))):
+        world.step(1)
+        if np.abs(arm.q() - q).max() < REACH_TOLERANCE:
+            break
+
+
+def _stats(values: list[float]) -> dict:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    if not len(v):
+        return {"median": None, "p95": None, "mean": None, "n": 0}
+    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "mean": float(v.mean()), "n": len(v)}
+
+
+def _trial(world: World, twin: Twin, validator: GraspValidator, model: ObjectModel, rng, folder: Path,
+           config, candidates: int) -> dict:
+    name = world.place_objects([model], 1, rng)[0]
+    try:
+        T_world_link = world.object_pose(name)
+        mesh = model.true_mesh().apply_transform(T_world_link)
+        body = make_body(mesh, folder, name, body_config(config))
+        twin.add_body(name, body)
+        try:
+            sampler_name, sampler, scfg = sampler_of(config)
+            t = time.perf_counter()
+            grasps = sampler(mesh, scfg, validator.gripper.params(), rng=rng, table_height=twin.scene.table_height,
+                             n=candidates)
+            sample_s = time.perf_counter() - t
+            quick = validator.validate(grasps, twin, name, physics=False)
+            full = validator.validate(grasps, twin, name, physics=True)
+        finally:
+            twin.remove_body(name)
+        row = {"object": model.name, "pose": pose_dict(T_world_link), "n_candidates": len(grasps),
+               "sampling_ms": sample_s * 1000, "validation_ms": quick.seconds * 1000,
+               "validation_physics_ms": full.seconds * 1000, "physics_trials": full.physics_trials,
+               "n_pass_collision_reach": len(quick.valid), "n_valid": len(full.valid),
+               "body": {"n_convex": body.n_convex, "mass": body.mass, "decomposition": body.decomposition},
+               "executions": []}
+        by_score = sorted(full, key=lambda r: -r.grasp.score)
+        best = next((r for r in by_score if r.valid), None)
+        foil = next((r for r in by_score if r.checks["physics"] is False), None)
+        row["best"] = None if best is None else {**best.record(), "info": best.info.get("physics")}
+        for role, r in (("best", best), ("physics_failed", foil)):
+            if r is None:
+                continue
+            outcome = execute(world, name, r, validator.gripper, validator.config)
+            row["executions"].append({"role": role, "twin_physics": bool(r.checks["physics"]),
+                                      "reason": r.reason, "score": r.grasp.score, **outcome})
+        row["lifted"] = None if best is None else row["executions"][0]["lifted"]
+        return row
+    finally:
+        world.remove_object(name)
+
+
+def _unseen(config, twin: Twin, validator: GraspValidator, seed: int, folder: Path, candidates: int) -> dict:
+    """Validate the built-in soup can's visual mesh (not in the dev set) once."""
+    rng = np.random.default_rng([seed, 999])
+    local = visual_mesh(BUILTIN_SHAPES[UNSEEN_SHAPE])
+    mesh = local.copy().apply_transform(resting_pose(local, rng, config.world, twin.scene.table_height))
+    twin.add_body(UNSEEN_SHAPE, make_body(mesh, folder, UNSEEN_SHAPE, body_config(config)))
+    try:
+        _, sampler, scfg = sampler_of(config)
+        grasps = sampler(mesh, scfg, validator.gripper.params(), rng=rng, table_height=twin.scene.table_height,
+                         n=candidates)
+        res = validator.validate(grasps, twin, UNSEEN_SHAPE, physics=True)
+    finally:
+        twin.remove_body(UNSEEN_SHAPE)
+    return {"object": UNSEEN_SHAPE, "n_candidates": len(grasps), "n_valid": len(res.valid),
+            "physics_trials": res.physics_trials, "seconds": res.seconds}
+
+
+def run(config, models: list[ObjectModel], *, trials: int, seed: int, out: Path,
+        progress: Callable[[str], None] = lambda m: None, candidates: int = CANDIDATES) -> dict:
+    """Run the benchmark (see the module notes); returns and writes ``out/grasp.json``."""
+    if not (isinstance(trials, int) and trials >= 1):
+        raise ValueError(f"--trials {trials!r}: expected a positive integer")
+    if not models:
+        raise ValueError("bench grasp: no objects")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = []
+    with World(config) as world, Twin(config) as twin:
+        validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, validation_config(config),
+                                   GripperModel.for_robot(twin.arm.spec.name))
+        progress(f"validator models built in {validator.setup_seconds:.2f} s")
+        for i, model in enumerate(models):
+            for t in range(trials):
+                rng = np.random.default_rng([seed, i, t])
+                row = _trial(world, twin, validator, model, rng, out / "bodies" / f"{model.name}_{t:02d}", config,
+                             candidates)
+                row["trial"] = t
+                rows.append(row)
+                ex = "; ".join(f"{e['role']}: {'lifted' if e['lifted'] else 'not lifted'} ({e['rise'] * 100:.1f} cm)"
+                               for e in row["executions"]) or "no valid grasp"
+                progress(f"{model.name} {t + 1}/{trials}: {row['n_valid']} valid of {row['n_candidates']}, "
+                         f"validation {row['validation_ms']:.0f} / {row['validation_physics_ms']:.0f} ms; {ex}")
+        unseen = _unseen(config, twin, validator, seed, out / "bodies" / UNSEEN_SHAPE, candidates)
+        progress(f"unseen {UNSEEN_SHAPE}: {unseen['n_valid']} of {unseen['n_candidates']} pass every check")
+    result = {"summary": summarise(rows), "per_object": {m.name: summarise([r for r in rows if r["object"] == m.name])
+                                                         for m in models},
+              "unseen": unseen, "rows": rows, "trials": trials, "seed": seed, "candidates": candidates,
+              "validator_setup_s": validator.setup_seconds, "config": config.to_dict(),
+              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                          "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
+              "seconds": time.perf_counter() - t0}
+    write_json_atomic(out / "grasp.json", result)
+    return result
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Lift success, agreement, timing and counts over trial rows."""
+    with_valid = [r for r in rows if r["lifted"] is not None]
+    lifted = sum(bool(r["lifted"]) for r in with_valid)
+    ex = [e for r in rows for e in r["executions"]]
+    agree = sum(e["twin_physics"] == e["lifted"] for e in ex)
+    return {"trials": len(rows), "with_valid_grasp": len(with_valid), "lifted": lifted,
+            "lift_success": lifted / len(with_valid) if with_valid else None,
+            "lift_success_all_trials": lifted / len(rows) if rows else None,
+            "executions": len(ex), "agreement": agree / len(ex) if ex else None,
+            "physics_failed_executed": sum(e["role"] == "physics_failed" for e in ex),
+            "physics_failed_lifted": sum(e["role"] == "physics_failed" and e["lifted"] for e in ex),
+            "validation_ms": _stats([r["validation_ms"] for r in rows]),
+            "validation_physics_ms": _stats([r["validation_physics_ms"] for r in rows]),
+            "n_valid": _stats([r["n_valid"] for r in rows]),
+            "n_pass_collision_reach": _stats([r["n_pass_collision_reach"] for r in rows])}
+
+
+def format_table(result: dict) -> str:
+    """The benchmark's table: per object and overall."""
+    def pct(x):
+        return "—" if x is None else f"{100 * x:.0f} %"
+
+    def ms(s):
+        return "—" if s["median"] is None else f"{s['median']:.0f} / {s['p95']:.0f}"
+
+    head = (f"{'object':20s}{'trials':>7s}{'valid≥1':>8s}{'lifted':>7s}{'lift %':>8s}{'agree':>8s}"
+            f"{'valid/64':>9s}{'val ms (no phys) med/p95':>26s}{'val ms (phys) med/p95':>23s}")
+    lines = ["Grasp benchmark — best twin-validated grasp executed on the true object (perfect perception)", head]
+    rows = list(result["per_object"].items()) + [("ALL", result["summary"])]
+    for name, s in rows:
+        nv = "—" if s["n_valid"]["median"] is None else f"{s['n_valid']['median']:.0f}"
+        lines.append(f"{name:20s}{s['trials']:>7d}{s['with_valid_grasp']:>8d}{s['lifted']:>7d}"
+                     f"{pct(s['lift_success']):>8s}{pct(s['agreement']):>8s}{nv:>9s}"
+                     f"{ms(s['validation_ms']):>26s}{ms(s['validation_physics_ms']):>23s}")
+    s, u = result["summary"], result["unseen"]
+    lines.append(f"twin-world agreement over {s['executions']} executions (best valid + best physics-rejected "
+                 f"per trial): {pct(s['agreement'])}; physics-rejected grasps that lifted in the world: "
+                 f"{s['physics_failed_lifted']} of {s['physics_failed_executed']}")
+    lines.append(f"unseen mesh ({u['object']}): {u['n_valid']} of {u['n_candidates']} candidates pass every check "
+                 f"({u['physics_trials']} physics trials, {u['seconds']:.2f} s)")
+    lines.append(f"targets: lift ≥ 95 %: {pct(s['lift_success'])}; 64 candidates ≤ 1 s without physics: "
+                 f"median {ms(s['validation_ms'])} ms; ≤ 3 s with: {ms(s['validation_physics_ms'])} ms; "
+                 f"unseen ≥ 10 of 64: {u['n_valid']}")
+    return "\n".join(lines)

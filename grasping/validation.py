@@ -1,0 +1,700 @@
+"""Grasp validation in the twin: a chain of checks per candidate, cheap ones first, every result kept.
+
+Checks (in this order; a candidate stops at its first failure and the later checks stay None)
+----------------------------------------------------------------------------------------------
+1. **collision** (FCL, no IK; :class:`~grasping.gripper.GripperModel`) -- the open hand at the
+   grasp against the table, the bin, the other twin bodies (a :class:`robot.collision.CollisionScene`
+   grown by ``collision_margin``) and the target (its convex parts from the twin, solid, exact);
+   the hand closed to the grasp width (the pads on the object) against all but the target (the
+   xArm's fingertips move ~12 mm forward as it closes); the open hand at the pre-grasp against
+   everything.
+2. **reachable** (batched damped-least-squares IK on :class:`robot.kinematics.RobotKinematics`,
+   all candidates at once, and :class:`robot.collision.RobotCollisionModel`) -- IK within the
+   joint limits with an FK residual <= ``ik_position_tolerance`` and ``ik_rotation_tolerance_deg``
+   for the pre-grasp (seeded from home, then ``ik_restarts`` random seeds), for each TCP pose of
+   the straight approach from the pre-grasp to the grasp (every ``approach_step``, each seeded
+   from the previous) and for each pose of the straight lift (``lift_height`` up); no joint may
+   jump more than ``max_joint_jump_deg`` between consecutive states (an IK branch switch would not
+   be a straight approach). Then every approach state must be valid (limits, self-collision, the
+   scene) in a robot collision model whose scene holds the table, the bin, the other bodies and
+   the target, all grown by ``collision_margin``, with the open gripper. **Allowed**: the two
+   finger links may touch the target at the final grasp state only (the IK residual and the
+   margin can put a pad on it); every other link, and the fingers at every other state, must be
+   clear of it. The lift states are checked against the scene without the target (it moves with
+   the hand; the carried object itself is not checked, a 10 cm lift straight up rarely meets
+   anything).
+3. **physics** (the twin's PyBullet, inside :meth:`robot.twin.Twin.saved`, so the twin is put
+   back) -- the target's mass is scaled by ``trial_mass_scale`` and its friction lowered to
+   ``trial_friction`` (a twin body's density and friction are guesses; the trial is made
+   pessimistic, and both are restored after it); the arm is reset to the grasp configuration with
+   the gripper open; the gripper closes under force control (:meth:`robot.arm.Arm.command_gripper`
+   with ``grip_force``) toward the grasp width minus ``squeeze`` (:func:`closing_drive`; commanding
+   it fully closed makes the simulated xArm fingers, which lack the real closed linkage, tilt and
+   pinch with their tips); the arm follows the IK lift path, then shakes (``shake_cycles`` periods
+   at ``shake_frequency``: the TCP circles horizontally with radius ``shake_amplitude`` while
+   twisting ``shake_angle_deg`` about the approach, commanded every physics step). It **holds**
+   when, after the lift and again after the shake, the object touches both fingers and has moved
+   less than ``hold_tolerance`` relative to the TCP since the gripper closed.
+
+Bounded time: checks 1 and 2 take ~0.1-0.4 s for 64 candidates. The physics trial (~200 physics
+steps, 40-90 ms) runs only for candidates that passed 1 and 2, in score order, at most
+``physics_trials`` of them (24: ~1-2 s), and stops early once ``physics_stop_after`` have held
+(0: no early stop; a pick needs 1). Candidates left untried get ``physics = None``,
+``valid = False`` and a reason saying so. With ``physics=False`` (or ``physics_trials = 0``) the
+trial is skipped and ``valid`` means checks 1 and 2 passed.
+
+Calibration (``twinpick bench grasp`` on the YCB dev set): the trial is deliberately pessimistic
+(``trial_mass_scale`` 2, ``trial_friction`` 0.5, ``hold_tolerance`` 10 mm) -- with the body's own
+mass the best valid grasp of a dense object (the YCB master chef can, 1030 kg/m^3 against the
+twin's 500) slipped out in the world in ~7 % of trials; pessimism trades coverage (objects with
+no valid grasp) for precision (a valid grasp lifts).
+
+Usage::
+
+    validator = GraspValidator.for_twin(twin, ValidationConfig())      # builds the models once
+    results = validator.validate(grasps, twin, "obj_000")              # in the order given
+    best = next((r for r in results if r.valid), None)
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from grasping.grasp import Grasp
+from perception.params import spec as _spec
+from grasping.gripper import GripperModel
+from perception.transforms import invert, pose_dict
+from robot.collision import CollisionScene, RobotCollisionModel
+
+__all__ = ["ValidationConfig", "GraspResult", "GraspResults", "GraspValidator", "BatchIK", "validate",
+           "closing_drive", "CHECKS"]
+
+#: The checks, in the order they run; each result's ``checks`` has these keys.
+CHECKS = ("collision", "reachable", "physics")
+_ROT_WEIGHT = 0.3  # m per rad: how rotation errors weigh against position errors in the IK
+_IK_MAX_STEP = 0.3  # rad, largest joint change per IK iteration
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    """Parameters of grasp validation (see the module notes for what each check does)."""
+
+    collision_margin: float = field(default=0.001, metadata=_spec("m", 0.0, 0.05, "the table, bin and other bodies (and the target, for the arm's approach) are grown by this clearance"))
+    lift_height: float = field(default=0.10, metadata=_spec("m", 0.0, 0.5, "straight lift after the grasp"))
+    approach_step: float = field(default=0.01, metadata=_spec("m", 0.001, 0.1, "TCP spacing of the IK'd states along the approach and the lift"))
+    ik_position_tolerance: float = field(default=0.005, metadata=_spec("m", 1e-5, 0.05, "largest FK position residual accepted"))
+    ik_rotation_tolerance_deg: float = field(default=2.0, metadata=_spec("deg", 0.01, 20.0, "largest FK rotation residual accepted"))
+    ik_iterations: int = field(default=80, metadata=_spec("", 1, 1000, "damped-least-squares iterations from a distant seed (from the previous state: a quarter)"))
+    ik_restarts: int = field(default=4, metadata=_spec("", 0, 100, "random seeds tried for the pre-grasp after the home configuration"))
+    max_joint_jump_deg: float = field(default=30.0, metadata=_spec("deg", 1.0, 360.0, "largest joint change between consecutive approach or lift states"))
+    physics_trials: int = field(default=24, metadata=_spec("", 0, 1000, "physics trials at most per validation, in score order"))
+    physics_stop_after: int = field(default=0, metadata=_spec("", 0, 1000, "stop the trials once this many held (0: no early stop)"))
+    squeeze: float = field(default=0.01, metadata=_spec("m", 0.0, 0.1, "the gripper is commanded to the grasp width minus this (a position target inside the object, under grip_force): commanding it fully closed makes the xArm's simulated fingers, which lack the real closed linkage, tilt and pinch with their tips"))
+    trial_mass_scale: float = field(default=2.0, metadata=_spec("", 0.1, 20.0, "the target's mass (and inertia) is scaled by this during the trial: a twin body's density is a guess (500 kg/m^3 by default; household objects span ~200-2500)"))
+    trial_friction: float = field(default=0.5, metadata=_spec("", 0.0, 5.0, "the target's lateral friction during the trial, at most its own (0: its own): a pessimistic guess"))
+    grip_force: float = field(default=0.0, metadata=_spec("N", 0.0, 1000.0, "force per gripper joint while closing (0: the robot's gripper.force)"))
+    close_time: float = field(default=0.25, metadata=_spec("s", 0.01, 5.0, "simulated time to close the gripper"))
+    lift_time: float = field(default=0.25, metadata=_spec("s", 0.01, 5.0, "simulated time of the lift"))
+    shake_amplitude: float = field(default=0.01, metadata=_spec("m", 0.0, 0.1, "radius of the TCP's horizontal circles while shaking"))
+    shake_angle_deg: float = field(default=8.0, metadata=_spec("deg", 0.0, 90.0, "amplitude of the TCP's twist about the approach axis while shaking"))
+    shake_frequency: float = field(default=4.0, metadata=_spec("Hz", 0.1, 20.0, "shake frequency: peak acceleration amplitude x (2 pi f)^2 (0.63 g at 1 cm, 4 Hz)"))
+    shake_cycles: int = field(default=1, metadata=_spec("", 0, 20, "shake periods"))
+    settle_time: float = field(default=0.05, metadata=_spec("s", 0.0, 5.0, "simulated time held still after the lift and after the shake"))
+    hold_tolerance: float = field(default=0.010, metadata=_spec("m", 0.001, 0.2, "largest object displacement relative to the TCP that still counts as held"))
+    seed: int = field(default=0, metadata=_spec("", 0, None, "seed of the IK restarts"))
+
+    def __post_init__(self) -> None:
+        from dataclasses import fields
+        for f in fields(self):
+            v, lo, hi = getattr(self, f.name), f.metadata.get("lo"), f.metadata.get("hi")
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                raise ValueError(f"ValidationConfig.{f.name} = {v} is outside [{lo}, {hi}]")
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class GraspResult:
+    """The validation of one candidate.
+
+    Attributes
+    ----------
+    grasp : Grasp
+    checks : {"collision", "reachable", "physics"} -> bool, or None when not reached (an earlier
+        check failed, physics disabled or its trial limit reached)
+    reason : str, why it failed (or "" / a note when valid)
+    q_pregrasp, q_grasp, q_lift : (n,) rad joint configurations when found
+    approach : (k + 1, n) joint path pre-grasp -> grasp (TCP every ``approach_step``), when found
+    lift_path : (j + 1, n) joint path grasp -> lift, when found
+    info : dict, diagnostics (IK residuals, contacts, physics displacements)
+    """
+
+    grasp: Grasp
+    checks: dict = field(default_factory=lambda: dict.fromkeys(CHECKS))
+    reason: str = ""
+    q_pregrasp: np.ndarray | None = None
+    q_grasp: np.ndarray | None = None
+    q_lift: np.ndarray | None = None
+    approach: np.ndarray | None = None
+    lift_path: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+    physics_enabled: bool = True
+
+    @property
+    def valid(self) -> bool:
+        c = self.checks
+        if not (c["collision"] and c["reachable"]):
+            return False
+        return bool(c["physics"]) if self.physics_enabled else c["physics"] is not False
+
+    def fail(self, check: str, reason: str) -> None:
+        self.checks[check] = False
+        self.reason = reason
+
+    def record(self) -> dict:
+        """The sandbox's record: ``{"pose", "width", "score", "valid", "checks", "reason"}``."""
+        return {"pose": pose_dict(self.grasp.T_world_tcp), "width": float(self.grasp.width),
+                "score": float(self.grasp.score), "valid": self.valid, "checks": dict(self.checks),
+                "reason": self.reason}
+
+    def to_dict(self) -> dict:
+        """The full record: :meth:`record` plus the grasp, the configurations and diagnostics."""
+        def arr(a):
+            return None if a is None else np.asarray(a, float).tolist()
+        return {**self.record(), "grasp": self.grasp.to_dict(), "q_pregrasp": arr(self.q_pregrasp),
+                "q_grasp": arr(self.q_grasp), "q_lift": arr(self.q_lift), "approach": arr(self.approach),
+                "lift_path": arr(self.lift_path), "info": _plain(self.info)}
+
+
+class GraspResults(list):
+    """The list of :class:`GraspResult` (in the order of the candidates) with the validation's
+    timing: ``seconds`` (wall time of the call) and ``timings_ms`` per check ("setup",
+    "collision", "reachability", "physics"), plus ``physics_trials`` run."""
+
+    def __init__(self, items=()):
+        super().__init__(items)
+        self.seconds = 0.0
+        self.timings_ms: dict = {}
+        self.physics_trials = 0
+
+    @property
+    def valid(self) -> list[GraspResult]:
+        return [r for r in self if r.valid]
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+# --------------------------------------------------------------------------- batched IK
+class BatchIK:
+    """Damped-least-squares IK for many TCP targets at once, on numpy forward kinematics.
+
+    Parameters
+    ----------
+    kinematics : robot.kinematics.RobotKinematics (mounted at the robot's base)
+    spec : robot.arm.RobotSpec (arm joints, ee_link, tcp_offset)
+    """
+
+    def __init__(self, kinematics, spec):
+        self.kin = kin = kinematics
+        joints = {j.name: j for j in kin.model.joints}
+        arm = [joints[n] for n in spec.arm_joints]
+        self._links = np.array([kin.link_index[j.child] for j in arm] + [kin.link_index[spec.ee_link]])
+        self._axis = np.array([j.axis for j in arm])
+        self._revolute = np.array([j.type in ("revolute", "continuous") for j in arm])
+        self.T_ee_tcp = np.eye(4)
+        self.T_ee_tcp[:3, 3] = spec.tcp_offset
+        self.lower, self.upper = kin.lower.copy(), kin.upper.copy()
+
+    def tcp(self, Q: np.ndarray) -> np.ndarray:
+        """(m, 4, 4) TCP poses at (m, n) configurations."""
+        return self.kin.fk(np.asarray(Q, float), 0.0, self._links[-1:])[:, 0] @ self.T_ee_tcp
+
+    def _jacobian(self, F: np.ndarray, T: np.ndarray, rot_weight: float = 1.0) -> np.ndarray:
+        """(a, 6, n) Jacobian (linear rows, then angular rows times ``rot_weight``) from the joint
+        frames ``F[:, :-1]`` (a, n, 4, 4) and the TCP poses ``T`` (a, 4, 4)."""
+        axes = np.einsum("akij,kj->aki", F[:, :-1, :3, :3], self._axis)  # (a, n, 3) world axes
+        lever = T[:, None, :3, 3] - F[:, :-1, :3, 3]
+        J = np.zeros((len(T), 6, len(self._axis)))
+        rev = self._revolute
+        J[:, :3, rev] = np.transpose(np.cross(axes[:, rev], lever[:, rev]), (0, 2, 1))
+        J[:, 3:, rev] = rot_weight * np.transpose(axes[:, rev], (0, 2, 1))
+        J[:, :3, ~rev] = np.transpose(axes[:, ~rev], (0, 2, 1))
+        return J
+
+    def jacobian(self, Q: np.ndarray) -> np.ndarray:
+        """(m, 6, n) geometric Jacobian of the TCP (linear m/rad, angular rad/rad; world frame)
+        at (m, n) configurations."""
+        F = self.kin.fk(np.asarray(Q, float), 0.0, self._links)
+        return self._jacobian(F, F[:, -1] @ self.T_ee_tcp)
+
+    def errors(self, Q: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m,) position (m) and rotation (rad) residuals of (m, n) configurations to (m, 4, 4) targets."""
+        T = self.tcp(Q)
+        pe = np.linalg.norm(targets[:, :3, 3] - T[:, :3, 3], axis=1)
+        re = Rotation.from_matrix(targets[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))).magnitude()
+        return pe, re
+
+    def solve(self, targets: np.ndarray, seeds: np.ndarray, iterations: int, pos_tol: float = 5e-4,
+              rot_tol: float = math.radians(0.25)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Iterate from ``seeds`` (m, n) toward ``targets`` (m, 4, 4), each row until within
+        ``pos_tol`` (m) and ``rot_tol`` (rad), clamped to the joint limits.
+
+        Returns (m, n) configurations and their (m,) position and rotation residuals."""
+        targets = np.asarray(targets, float)
+        Q = np.clip(np.array(seeds, float), self.lower, self.upper)
+        m, n = Q.shape
+        active = np.ones(m, bool)
+        pe = np.full(m, np.inf)
+        re = np.full(m, np.inf)
+        eye = np.eye(6)
+        for _ in range(int(iterations) + 1):
+            idx = np.flatnonzero(active)
+            if not len(idx):
+                break
+            F = self.kin.fk(Q[idx], 0.0, self._links)  # (a, n + 1, 4, 4): joint frames and the ee
+            T = F[:, -1] @ self.T_ee_tcp
+            tgt = targets[idx]
+            dp = tgt[:, :3, 3] - T[:, :3, 3]
+            dr = Rotation.from_matrix(tgt[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))).as_rotvec()
+            pe[idx], re[idx] = np.linalg.norm(dp, axis=1), np.linalg.norm(dr, axis=1)
+            done = (pe[idx] <= pos_tol) & (re[idx] <= rot_tol)
+            active[idx[done]] = False
+            keep = ~done
+            if not keep.any() or _ == iterations:
+                break
+            idx, F, T, dp, dr = idx[keep], F[keep], T[keep], dp[keep], dr[keep]
+            J = self._jacobian(F, T, _ROT_WEIGHT)
+            err = np.concatenate([dp, _ROT_WEIGHT * dr], axis=1)
+            lam = 1e-4 + 0.05 * np.minimum(1.0, pe[idx] + _ROT_WEIGHT * re[idx])
+            A = J @ np.transpose(J, (0, 2, 1)) + lam[:, None, None] * eye
+            dq = np.einsum("aji,aj->ai", J, np.linalg.solve(A, err[..., None])[..., 0])
+            step = np.abs(dq).max(axis=1, keepdims=True)
+            dq *= np.minimum(1.0, _IK_MAX_STEP / np.maximum(step, 1e-12))
+            Q[idx] = np.clip(Q[idx] + dq, self.lower, self.upper)
+        return Q, pe, re
+
+
+# --------------------------------------------------------------------------- the validator
+class GraspValidator:
+    """The models grasp validation needs, built once per robot and mount.
+
+    Parameters
+    ----------
+    spec : robot.arm.RobotSpec; T_world_base : (4, 4) the robot's mount
+    config : ValidationConfig
+    gripper : GripperModel (default :meth:`GripperModel.for_robot` of ``spec.name``)
+    """
+
+    def __init__(self, spec, T_world_base: np.ndarray, config: ValidationConfig = ValidationConfig(),
+                 gripper: GripperModel | None = None):
+        t0 = time.perf_counter()
+        self.spec, self.config = spec, config
+        self.gripper = gripper or GripperModel.for_robot(spec.name)
+        self.model = RobotCollisionModel(spec, T_world_base, CollisionScene(config.collision_margin))
+        self.ik = BatchIK(self.model.kinematics, spec)
+        self.setup_seconds = time.perf_counter() - t0
+
+    @classmethod
+    def for_twin(cls, twin, config: ValidationConfig = ValidationConfig()) -> "GraspValidator":
+        return cls(twin.arm.spec, twin.arm.T_world_base, config)
+
+    # ------------------------------------------------------------------ scenes
+    def scenes(self, twin, target: str) -> tuple[CollisionScene, CollisionScene, dict]:
+        """(environment without the target, environment with it, both grown by the margin; the
+        target's exact convex FCL objects by name) from the twin's current state."""
+        m = self.config.collision_margin
+        env = CollisionScene.from_static_scene(twin.scene, m)
+        full = CollisionScene.from_static_scene(twin.scene, m)
+        for name in twin.names:
+            T = twin.body_pose(name)
+            if name != target:
+                mesh = twin.collision_mesh(name)
+                env.add_mesh(name, mesh, T)
+                full.add_mesh(name, mesh, T)
+        full.add_mesh(target, twin.collision_mesh(target), twin.body_pose(target))
+        target_objs = {target: twin.fcl_objects()[target]}
+        return env, full, target_objs
+
+    # ------------------------------------------------------------------ the chain
+    def validate(self, grasps: Sequence[Grasp], twin, target_name: str, *, physics: bool = True,
+                 progress: Callable[[str], None] | None = None) -> GraspResults:
+        """Run the chain on every candidate (see the module notes); results in the given order.
+
+        Raises
+        ------
+        KeyError naming the target when the twin has no such body.
+        """
+        cfg = self.config
+        t0 = time.perf_counter()
+        if target_name not in twin:
+            raise KeyError(f"validate: the twin has no body {target_name!r}; it has {twin.names}")
+        if twin.arm.spec.name != self.spec.name or not np.allclose(twin.arm.T_world_base,
+                                                                    self.model.kinematics.T_world_base):
+            raise ValueError(f"validate: the validator was built for {self.spec.name} at another mount than the "
+                             f"twin's {twin.arm.spec.name}")
+        physics = bool(physics) and cfg.physics_trials > 0
+        results = GraspResults(GraspResult(g, physics_enabled=physics) for g in grasps)
+        timings = {}
+        t = time.perf_counter()
+        env, full, target_objs = self.scenes(twin, target_name)
+        timings["setup"] = _ms(t)
+
+        t = time.perf_counter()
+        for r in results:
+            self._collision(r, env, target_objs)
+        timings["collision"] = _ms(t)
+
+        t = time.perf_counter()
+        self._reachability([r for r in results if r.checks["collision"]], env, full, target_name)
+        timings["reachability"] = _ms(t)
+
+        t = time.perf_counter()
+        trials = 0
+        if physics:
+            passed = sorted((r for r in results if r.checks["reachable"]), key=lambda r: -r.grasp.score)
+            held = 0
+            for r in passed:
+                stop = trials >= cfg.physics_trials or (cfg.physics_stop_after and held >= cfg.physics_stop_after)
+                if stop:
+                    why = (f"physics_trials limit ({cfg.physics_trials})" if trials >= cfg.physics_trials
+                           else f"{held} held already (physics_stop_after)")
+                    r.reason = f"physics trial not run: {why}"
+                    continue
+                trials += 1
+                self._physics(r, twin, target_name)
+                held += bool(r.checks["physics"])
+                if progress:
+                    progress(f"physics trial {trials}: {'held' if r.checks['physics'] else r.reason}")
+        timings["physics"] = _ms(t)
+        results.timings_ms = timings
+        results.physics_trials = trials
+        results.seconds = time.perf_counter() - t0
+        return results
+
+    # ------------------------------------------------------------------ 1. collision
+    def _collision(self, r: GraspResult, env: CollisionScene, target_objs: dict) -> None:
+        g, hand = r.grasp, self.gripper
+        steps = (("at grasp", g.T_world_tcp, None, target_objs),
+                 ("closing", g.T_world_tcp, hand.drive_for_opening(g.width), None),
+                 ("at pre-grasp", g.pregrasp(), None, target_objs))
+        for where, T, drive, bodies in steps:
+            if hand.in_collision(T, env, drive=drive, bodies=bodies):
+                hits = hand.contacts(T, env, drive=drive, bodies=bodies)
+                r.info["collision_contacts"] = [list(h) for h in hits]
+                names = ", ".join(sorted({b for _, b in hits}))
+                r.fail("collision", f"gripper hits {names} {where}" if where != "closing"
+                       else f"closing gripper hits {names}")
+                return
+        r.checks["collision"] = True
+
+    # ------------------------------------------------------------------ 2. reachability
+    def _poses(self, r: GraspResult) -> tuple[np.ndarray, np.ndarray]:
+        """TCP poses of the approach (pre-grasp -> grasp) and of the lift (grasp -> lift)."""
+        cfg, g = self.config, r.grasp
+        def line(T0, T1):
+            k = max(1, int(math.ceil(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / cfg.approach_step)))
+            out = np.repeat(T0[None], k + 1, axis=0)
+            out[:, :3, 3] = T0[:3, 3] + np.linspace(0, 1, k + 1)[:, None] * (T1[:3, 3] - T0[:3, 3])
+            return out
+        return line(g.pregrasp(), g.T_world_tcp), line(g.T_world_tcp, g.lift(cfg.lift_height))
+
+    def _reachability(self, results: list[GraspResult], env: CollisionScene, full: CollisionScene,
+                      target: str) -> None:
+        if not results:
+            return
+        cfg, ik = self.config, self.ik
+        pos_tol, rot_tol = cfg.ik_position_tolerance, math.radians(cfg.ik_rotation_tolerance_deg)
+        jump = math.radians(cfg.max_joint_jump_deg)
+        rng = np.random.default_rng(cfg.seed)
+        paths = [self._poses(r) for r in results]
+        m = len(results)
+
+        # pre-grasp: from home, then random restarts for the misses
+        T_pre = np.array([a[0] for a, _ in paths])
+        Q, pe, re = ik.solve(T_pre, np.repeat(self.spec.home[None], m, axis=0), cfg.ik_iterations)
+        lo, hi = np.maximum(ik.lower, -np.pi), np.minimum(ik.upper, np.pi)
+        for _ in range(cfg.ik_restarts):
+            miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
+            if not len(miss):
+                break
+            q2, pe2, re2 = ik.solve(T_pre[miss], rng.uniform(lo, hi, (len(miss), len(lo))), cfg.ik_iterations)
+            better = pe2 + _ROT_WEIGHT * re2 < pe[miss] + _ROT_WEIGHT * re[miss]
+            Q[miss[better]], pe[miss[better]], re[miss[better]] = q2[better], pe2[better], re2[better]
+        alive = []
+        for i, r in enumerate(results):
+            r.info["ik_pregrasp"] = {"position_error": float(pe[i]), "rotation_error_deg": math.degrees(re[i])}
+            if pe[i] <= pos_tol and re[i] <= rot_tol:
+                alive.append(i)
+            else:
+                r.fail("reachable", f"no IK for pre-grasp ({_off(pe[i], re[i])})")
+
+        # approach then lift: every state seeded from the previous, all candidates together
+        joint_paths = {i: [Q[i]] for i in alive}
+        for part in (0, 1):
+            step = 1
+            while True:
+                rows = [i for i in alive if step < len(paths[i][part])]
+                if not rows:
+                    break
+                targets = np.array([paths[i][part][step] for i in rows])
+                seeds = np.array([joint_paths[i][-1] for i in rows])
+                q, pe, re = ik.solve(targets, seeds, max(8, cfg.ik_iterations // 4))
+                for j, i in enumerate(rows):
+                    prev = joint_paths[i][-1]
+                    n_steps = len(paths[i][part]) - 1
+                    if pe[j] > pos_tol or re[j] > rot_tol:
+                        results[i].fail("reachable", _ik_reason(part, step, n_steps, pe[j], re[j]))
+                        alive.remove(i)
+                    elif np.abs(q[j] - prev).max() > jump:
+                        d = math.degrees(np.abs(q[j] - prev).max())
+                        where = f"{100 * step / n_steps:.0f} %"
+                        what = "approach" if part == 0 else "lift"
+                        results[i].fail("reachable", f"{what} IK jumps {d:.0f} deg at {where}")
+                        alive.remove(i)
+                    else:
+                        joint_paths[i].append(q[j])
+                step += 1
+            if part == 0:  # the approach ends at the grasp: split the joint paths there
+                for i in alive:
+                    results[i].approach = np.array(joint_paths[i])
+                    joint_paths[i] = [joint_paths[i][-1]]
+        for i in alive:
+            r = results[i]
+            r.lift_path = np.array(joint_paths[i])
+            r.q_pregrasp, r.q_grasp, r.q_lift = r.approach[0], r.approach[-1], r.lift_path[-1]
+            pe, re = ik.errors(np.array([r.q_grasp, r.q_lift]), np.array([r.grasp.T_world_tcp, paths[i][1][-1]]))
+            r.info["ik_grasp"] = {"position_error": float(pe[0]), "rotation_error_deg": math.degrees(re[0])}
+            r.info["ik_lift"] = {"position_error": float(pe[1]), "rotation_error_deg": math.degrees(re[1])}
+
+        # collision along the approach (grasp state first, then the pre-grasp, then the rest)
+        model = self.model
+        model.set_gripper(self.gripper.open_drive)
+        saved = model.scene
+        try:
+            for i in alive:
+                r = results[i]
+                reason = self._path_collision(r.approach, full, target, final_allowed=True, what="approach")
+                if reason is None:
+                    reason = self._path_collision(r.lift_path[1:], env, target, final_allowed=False, what="lift",
+                                                  offset=1, total=len(r.lift_path) - 1)
+                if reason is not None:
+                    r.fail("reachable", reason)
+                else:
+                    r.checks["reachable"] = True
+        finally:
+            model.scene = saved
+
+    def _path_collision(self, path: np.ndarray, scene: CollisionScene, target: str, *, final_allowed: bool,
+                        what: str, offset: int = 0, total: int | None = None) -> str | None:
+        """The reason the first invalid state of ``path`` (k, n) fails, or None when all are valid."""
+        model = self.model
+        model.scene = scene
+        k = len(path)
+        total = k - 1 if total is None else total
+        order = [k - 1, 0] + [j for j in _bisection(k) if j not in (0, k - 1)] if k > 1 else [0]
+        for j in order:
+            last = final_allowed and j == k - 1
+            if last:
+                for f in self.gripper.finger_links:
+                    model.allow(f, target)
+            try:
+                ok = model.is_valid(path[j])
+                pairs = [] if ok else model.collisions(path[j])
+            finally:
+                if last:
+                    for f in self.gripper.finger_links:
+                        model.disallow(f, target)
+            if not ok:
+                where = f"{100 * (j + offset) / max(total, 1):.0f} %"
+                if not pairs:
+                    return f"{what} leaves the joint limits at {where}"
+                bodies = sorted({b for p in pairs for b in p if b in scene})
+                if bodies:
+                    return f"{what} collides with {', '.join(bodies)} at {where}"
+                return f"{what} self-collision ({'/'.join(pairs[0])}) at {where}"
+        return None
+
+    # ------------------------------------------------------------------ 3. physics
+    def _physics(self, r: GraspResult, twin, target: str) -> None:
+        cfg, arm = self.config, twin.arm
+        dt = twin.config.world.time_step
+        steps = lambda seconds: max(1, int(round(seconds / dt)))  # noqa: E731
+        force = cfg.grip_force or arm.spec.gripper.force
+        body = twin.body_id(target)
+        fingers = [arm.link_index[f] for f in self.gripper.finger_links]
+        shake = self._shake_configurations(r, dt)
+        info: dict = {}
+        dyn = twin.client.getDynamicsInfo(body, -1)
+        mass, friction, inertia = dyn[0], dyn[1], dyn[2]
+        trial_friction = min(friction, cfg.trial_friction) if cfg.trial_friction > 0 else friction
+        twin.client.changeDynamics(body, -1, mass=mass * cfg.trial_mass_scale, lateralFriction=trial_friction,
+                                   localInertiaDiagonal=[v * cfg.trial_mass_scale for v in inertia])
+        try:
+            self._trial(r, twin, target, body, fingers, shake, force, steps, info)
+        finally:
+            twin.client.changeDynamics(body, -1, mass=mass, lateralFriction=friction, localInertiaDiagonal=inertia)
+
+    def _trial(self, r: GraspResult, twin, target: str, body: int, fingers: list[int], shake: np.ndarray,
+               force: float, steps: Callable[[float], int], info: dict) -> None:
+        cfg, arm = self.config, twin.arm
+        with twin.saved():
+            arm.reset(r.q_grasp, arm.spec.gripper.open)
+            arm.command(r.q_grasp)
+            arm.command_gripper(arm.spec.gripper.open, force)
+            z0 = twin.body_pose(target)[2, 3]
+            arm.command_gripper(closing_drive(self.gripper, r.grasp, cfg), force)
+            twin.step(steps(cfg.close_time))
+            touching = self._touching(twin, body, fingers)
+            if not all(touching):
+                missing = [f for f, t in zip(self.gripper.finger_links, touching) if not t]
+                r.info["physics"] = {"touching": touching}
+                r.fail("physics", "nothing gripped after closing" if not any(touching)
+                       else f"not gripped after closing (no contact on {', '.join(missing)})")
+                return
+            T0 = self._tcp_object(twin, target)
+            per = steps(cfg.lift_time / max(1, len(r.lift_path) - 1))
+            for q in r.lift_path[1:]:
+                arm.command(q)
+                twin.step(per)
+            twin.step(steps(cfg.settle_time))
+            info["lift_slip"] = _slip(T0, self._tcp_object(twin, target))
+            info["lift_rise"] = float(twin.body_pose(target)[2, 3] - z0)
+            verdict = self._held(twin, body, fingers, info["lift_slip"])
+            if verdict:
+                r.info["physics"] = info
+                r.fail("physics", f"{verdict} during lift")
+                return
+            for q in shake:
+                arm.command(q)
+                twin.step(1)
+            arm.command(r.q_lift)
+            twin.step(steps(cfg.settle_time))
+            info["shake_slip"] = _slip(T0, self._tcp_object(twin, target))
+            verdict = self._held(twin, body, fingers, info["shake_slip"])
+        r.info["physics"] = info
+        if verdict:
+            r.fail("physics", f"{verdict} during shake")
+        else:
+            r.checks["physics"] = True
+
+    def _shake_configurations(self, r: GraspResult, dt: float) -> np.ndarray:
+        """(k, n) joint targets, one per physics step, of the shake around ``q_lift``: the TCP
+        circles horizontally (radius ``shake_amplitude``, from the lift pose and back) while
+        twisting about the approach by ``shake_angle_deg`` sin(wt), ``shake_cycles`` periods at
+        ``shake_frequency`` -- small motions, so mapped through the Jacobian's pseudo-inverse."""
+        cfg = self.config
+        if cfg.shake_cycles == 0 or (cfg.shake_amplitude == 0 and cfg.shake_angle_deg == 0):
+            return np.zeros((0, len(r.q_lift)))
+        J = self.ik.jacobian(r.q_lift[None])[0]
+        axis = self.ik.tcp(r.q_lift[None])[0, :3, 2]
+        w = 2 * math.pi * cfg.shake_frequency
+        t = np.arange(1, int(round(cfg.shake_cycles / cfg.shake_frequency / dt)) + 1) * dt
+        a = cfg.shake_amplitude
+        twist = math.radians(cfg.shake_angle_deg) * np.sin(w * t)
+        X = np.zeros((len(t), 6))
+        X[:, 0], X[:, 1] = a * np.sin(w * t), a * (1 - np.cos(w * t))
+        X[:, 3:] = twist[:, None] * axis
+        dq = X @ np.linalg.pinv(J).T
+        return np.clip(r.q_lift + dq, self.ik.lower, self.ik.upper)
+
+    @staticmethod
+    def _touching(twin, body: int, fingers: list[int]) -> list[bool]:
+        arm = twin.arm
+        return [bool(twin.client.getContactPoints(bodyA=arm.body, bodyB=body, linkIndexA=f)) for f in fingers]
+
+    def _tcp_object(self, twin, target: str) -> np.ndarray:
+        arm = twin.arm
+        T_tcp = arm.link_pose(arm.ee_index) @ arm.T_ee_tcp
+        return invert(T_tcp) @ twin.body_pose(target)
+
+    def _held(self, twin, body: int, fingers: list[int], slip: float) -> str:
+        """"" when held, else what went wrong."""
+        touching = self._touching(twin, body, fingers)
+        if not any(touching):
+            return "dropped"
+        if slip > self.config.hold_tolerance:
+            return f"slipped {slip * 1000:.0f} mm"
+        if not all(touching):
+            return "lost contact with a finger"
+        return ""
+
+
+def closing_drive(gripper: GripperModel, grasp: Grasp, config: ValidationConfig) -> float:
+    """The gripper drive value to command when closing on ``grasp``: its width minus
+    ``config.squeeze`` (clipped to the gripper's range). Executing a grasp in the world should close
+    the same way as the trial did."""
+    return gripper.drive_for_opening(max(grasp.width - config.squeeze, gripper.min_opening))
+
+
+def validate(grasps: Sequence[Grasp], twin, target_name: str, config: ValidationConfig = ValidationConfig(), *,
+             physics: bool = True, validator: GraspValidator | None = None,
+             progress: Callable[[str], None] | None = None) -> GraspResults:
+    """Validate ``grasps`` of the twin body ``target_name`` (see the module notes).
+
+    ``validator`` reuses models built before (building them takes ~0.5 s: robot collision
+    meshes, exclusions, the gripper); without it one is built for the twin's robot and config.
+    Returns the results in the order of ``grasps``, with ``seconds`` and ``timings_ms``.
+    """
+    if validator is None:
+        validator = GraspValidator.for_twin(twin, config)
+    elif validator.config != config:
+        raise ValueError("validate: the validator was built with another ValidationConfig")
+    return validator.validate(grasps, twin, target_name, physics=physics, progress=progress)
+
+
+# --------------------------------------------------------------------------- helpers
+def _off(pe: float, re: float) -> str:
+    if not np.isfinite(pe):
+        return "no solution"
+    parts = [f"{pe * 1000:.0f} mm"]
+    if math.degrees(re) >= 0.5:
+        parts.append(f"{math.degrees(re):.1f} deg")
+    return ", ".join(parts) + " off"
+
+
+def _ik_reason(part: int, step: int, n_steps: int, pe: float, re: float) -> str:
+    if part == 0:
+        if step == n_steps:
+            return f"no IK for grasp ({_off(pe, re)})"
+        return f"no IK on the approach at {100 * step / n_steps:.0f} % ({_off(pe, re)})"
+    if step == n_steps:
+        return f"no IK for lift ({_off(pe, re)})"
+    return f"no IK on the lift at {100 * step / n_steps:.0f} % ({_off(pe, re)})"
+
+
+def _bisection(k: int) -> list[int]:
+    """0..k-1 in coarse-to-fine order (midpoints first)."""
+    out, seen, queue = [], set(), [(0, k - 1)]
+    while queue:
+        a, b = queue.pop(0)
+        if b - a < 2:
+            continue
+        c = (a + b) // 2
+        if c not in seen:
+            seen.add(c)
+            out.append(c)
+        queue += [(a, c), (c, b)]
+    return out + [j for j in range(k) if j not in seen]
+
+
+def _slip(T0: np.ndarray, T1: np.ndarray) -> float:
+    """Displacement (m) of the object's frame origin relative to the TCP between two readings."""
+    return float(np.linalg.norm(T1[:3, 3] - T0[:3, 3]))
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0
