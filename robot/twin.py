@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from perception.transforms import invert, pose_to_matrix
 from robot.bodies import BodyError, TwinBody, read_obj_parts
-from robot.world import build_simulation
+from robot.world import Simulation
 
 EVENTS = ("added", "removed", "moved")
 #: m, Bullet's collision margin for twin bodies. Its default (1 mm) inflates every convex part, so
@@ -68,7 +68,7 @@ class _Entry:
     fcl: list = field(default_factory=list)
 
 
-class Twin:
+class Twin(Simulation):
     """Robot, table, bin and twin bodies in one PyBullet client of their own.
 
     Parameters
@@ -78,22 +78,10 @@ class Twin:
     """
 
     def __init__(self, config, gui: bool = False):
-        self.config = config
-        self.client, self.scene, self.static_ids, self.arm = build_simulation(config, gui)
+        super().__init__(config, gui)
         self._bodies: dict[str, _Entry] = {}
         self._observers: list[Callable[[str, str], None]] = []
         self._protected: set[str] = set()  # bodies a saved() block's state includes
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.disconnect()
-            self.client = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ------------------------------------------------------------------ bodies
     @property

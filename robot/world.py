@@ -58,15 +58,29 @@ def connect(gui: bool = False):
     return client
 
 
-def build_simulation(config, gui: bool = False):
-    """A new client with gravity and time step from ``config.world``, the table and bin, and the
-    robot: what the world and the twin share. Returns (client, scene, static body ids, arm)."""
-    client = connect(gui)
-    client.setGravity(0, 0, config.world.gravity)
-    client.setTimeStep(config.world.time_step)
-    scene = build_static_scene(config.world)
-    static_ids = load_static_scene(client, scene)
-    return client, scene, static_ids, mount_arm(client, config, scene.table_height)
+class Simulation:
+    """What the world and the twin share: their own client with gravity and time step from
+    ``config.world``, the table and bin (``scene``, ``static_ids``) and the robot (``arm``)."""
+
+    def __init__(self, config, gui: bool = False):
+        self.config = config
+        self.client = connect(gui)
+        self.client.setGravity(0, 0, config.world.gravity)
+        self.client.setTimeStep(config.world.time_step)
+        self.scene = build_static_scene(config.world)
+        self.static_ids = load_static_scene(self.client, self.scene)
+        self.arm = mount_arm(self.client, config, self.scene.table_height)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.disconnect()
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 @dataclass
@@ -79,7 +93,7 @@ class PlacedObject:
     poses: dict[str, dict] = field(default_factory=dict)
 
 
-class World:
+class World(Simulation):
     """Table, bin, robot, camera and true objects in one PyBullet client.
 
     Parameters
@@ -89,21 +103,9 @@ class World:
     """
 
     def __init__(self, config, gui: bool = False):
-        self.config = config
-        self.client, self.scene, self.static_ids, self.arm = build_simulation(config, gui)
+        super().__init__(config, gui)
         self.camera = Camera(config.camera)
         self.objects: dict[str, PlacedObject] = {}
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.disconnect()
-            self.client = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ------------------------------------------------------------------ objects
     def add_object(self, model: ObjectModel, T_world_link: np.ndarray, name: str | None = None) -> PlacedObject:
