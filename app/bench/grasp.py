@@ -252,7 +252,9 @@ def format_table(result: dict) -> str:
                  f"{s['physics_failed_lifted']} of {s['physics_failed_executed']}")
     lines.append(f"unseen mesh ({u['object']}): {u['n_valid']} of {u['n_candidates']} candidates pass every check "
                  f"({u['physics_trials']} physics trials, {u['seconds']:.2f} s)")
-    lines.append(f"targets: lift ≥ 95 %: {pct(s['lift_success'])}; 64 candidates ≤ 1 s without physics: "
+    lines.append(f"targets: lift ≥ 95 % of trials: {pct(s['lift_success_all_trials'])} ({s['lifted']} of "
+                 f"{s['trials']}; a trial without a valid grasp counts as a failure; {pct(s['lift_success'])} of "
+                 f"the {s['with_valid_grasp']} with one); 64 candidates ≤ 1 s without physics: "
                  f"median {ms(s['validation_ms'])} ms; ≤ 3 s with: {ms(s['validation_physics_ms'])} ms; "
                  f"unseen ≥ 10 of 64: {u['n_valid']}")
     return "\n".join(lines)
