@@ -24,10 +24,11 @@ ROBOTS_FILE = Path(__file__).resolve().parent.parent / "urdf" / "robots.yaml"
 
 @dataclass(frozen=True)
 class GripperSpec:
-    joints: dict[str, float]  # joint name -> multiplier of the drive value
+    joints: dict[str, float]  # joint name -> multiplier of the drive value; the first is the drive
     open: float
     closed: float
     force: float
+    coupling: str = "motors"  # "motors": every joint position-controlled; "gear": gear constraints
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ def load_robot_spec(name: str, path: Path = ROBOTS_FILE) -> RobotSpec:
             tcp_offset=np.asarray(e["tcp_offset"], float), home=np.asarray(e["home"], float),
             max_velocity=np.asarray(e["max_velocity"], float), max_acceleration=np.asarray(e["max_acceleration"], float),
             gripper=GripperSpec({k: float(v) for k, v in g["joints"].items()}, float(g["open"]), float(g["closed"]),
-                                float(g["force"])),
+                                float(g["force"]), str(g.get("coupling", "motors"))),
             mount_height=float(e.get("mount_height", 0.0)))
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: robot {name!r} entry is malformed ({err!r})") from None
@@ -119,6 +120,8 @@ class Arm:
         while self.ik_index >= 0 and joints_by_index(client, self.body)[self.ik_index][2] == pybullet.JOINT_FIXED:
             self.ik_index = joints_by_index(client, self.body)[self.ik_index][16]
         self.gripper_indices = [(joints[n][0], m) for n, m in spec.gripper.joints.items()]
+        if spec.gripper.coupling == "gear":
+            self._couple_gripper()
         self.reset(spec.home, spec.gripper.open)
         self.T_ik_tcp = invert(self.link_pose(self.ik_index)) @ self.link_pose(self.ee_index) @ self.T_ee_tcp
 
@@ -149,13 +152,25 @@ class Arm:
         self.client.setJointMotorControlArray(self.body, self.arm_indices, pybullet.POSITION_CONTROL,
                                               targetPositions=list(map(float, q)), forces=forces)
 
+    def _couple_gripper(self) -> None:
+        """Tie every coupled gripper joint to the drive joint with a gear constraint (PyBullet ignores
+        <mimic>, and six independently position-controlled joints leave the xArm's four-bar linkage
+        open: the fingers tilt and pinch with their tips). Only the drive joint is then motorised."""
+        drive, m0 = self.gripper_indices[0]
+        for j, m in self.gripper_indices[1:]:
+            c = self.client.createConstraint(self.body, drive, self.body, j, pybullet.JOINT_GEAR,
+                                             [1, 0, 0], [0, 0, 0], [0, 0, 0])
+            self.client.changeConstraint(c, gearRatio=-m / m0, maxForce=10000, erp=1)
+            self.client.setJointMotorControl2(self.body, j, pybullet.VELOCITY_CONTROL, force=0)
+
     def command_gripper(self, value: float, force: float | None = None) -> None:
-        """Drive every coupled gripper joint toward ``value`` × its multiplier (PyBullet ignores <mimic>)."""
+        """Drive the gripper toward ``value``: every coupled joint to ``value`` × its multiplier
+        (PyBullet ignores <mimic>), or only the drive joint when gear constraints couple them."""
         f = self.spec.gripper.force if force is None else force
-        idx = [j for j, _ in self.gripper_indices]
-        self.client.setJointMotorControlArray(self.body, idx, pybullet.POSITION_CONTROL,
-                                              targetPositions=[m * value for _, m in self.gripper_indices],
-                                              forces=[f] * len(idx))
+        pairs = self.gripper_indices[:1] if self.spec.gripper.coupling == "gear" else self.gripper_indices
+        self.client.setJointMotorControlArray(self.body, [j for j, _ in pairs], pybullet.POSITION_CONTROL,
+                                              targetPositions=[m * value for _, m in pairs],
+                                              forces=[f] * len(pairs))
 
     # ------------------------------------------------------------------ kinematics
     def link_pose(self, link: int) -> np.ndarray:

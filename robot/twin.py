@@ -215,10 +215,8 @@ class Twin(Simulation):
         """Position-control every arm and gripper joint at its value in ``q_by_joint``."""
         arm = self.arm
         arm.command(np.array([q_by_joint[j] for j in arm.arm_indices]))
-        grip = [j for j, _ in arm.gripper_indices]
-        self.client.setJointMotorControlArray(arm.body, grip, pybullet.POSITION_CONTROL,
-                                              targetPositions=[q_by_joint[j] for j in grip],
-                                              forces=[arm.spec.gripper.force] * len(grip))
+        drive, m = arm.gripper_indices[0]
+        arm.command_gripper(q_by_joint[drive] / m)
 
     # ------------------------------------------------------------------ FCL mirror
     def on_change(self, callback: Callable[[str, str], None]) -> Callable[[], None]:

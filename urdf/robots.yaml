@@ -16,7 +16,8 @@ xarm6:
              right_outer_knuckle_joint: 1, right_finger_joint: 1, right_inner_knuckle_joint: 1}
     open: 0.0
     closed: 0.85
-    force: 50.0      # N (per joint, position-controlled)
+    force: 2.5       # N m on the drive joint; the others follow by gear constraints
+    coupling: gear
   mount_height: 0.0
 panda:
   urdf: franka_panda/panda.urdf
