@@ -45,9 +45,7 @@ import fcl
 import numpy as np
 import pybullet
 import trimesh
-from scipy.spatial.transform import Rotation
 
-from perception.transforms import invert, pose_to_matrix
 from robot.bodies import BodyError, TwinBody, read_obj_parts
 from robot.world import Simulation
 
@@ -135,9 +133,7 @@ class Twin(Simulation):
 
     def body_pose(self, name: str) -> np.ndarray:
         """(4, 4) world pose of the body's base-link frame (not PyBullet's centre-of-mass frame)."""
-        e = self._get(name)
-        pos, quat = self.client.getBasePositionAndOrientation(e.id)
-        return pose_to_matrix(pos, quat) @ invert(self._T_link_com(e.id))
+        return self.link_frame_pose(self._get(name).id)
 
     def set_body_pose(self, name: str, T_world_body: np.ndarray) -> None:
         """Teleport a body's base-link frame to ``T_world_body`` (4, 4) and stop it."""
@@ -158,19 +154,11 @@ class Twin(Simulation):
             raise KeyError(f"the twin has no body {name!r}; it has {sorted(self._bodies)}")
         return self._bodies[name]
 
-    def _T_link_com(self, body_id: int) -> np.ndarray:
-        info = self.client.getDynamicsInfo(body_id, -1)
-        return pose_to_matrix(info[3], info[4])
-
     def _place(self, name: str, T_world_body: np.ndarray) -> None:
         T = np.asarray(T_world_body, float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"body {name!r}: pose must be a finite (4, 4) transform, got {T.tolist()}")
-        e = self._get(name)
-        T_com = T @ self._T_link_com(e.id)
-        self.client.resetBasePositionAndOrientation(e.id, T_com[:3, 3].tolist(),
-                                                    Rotation.from_matrix(T_com[:3, :3]).as_quat().tolist())
-        self.client.resetBaseVelocity(e.id, [0, 0, 0], [0, 0, 0])
+        self.set_link_frame_pose(self._get(name).id, T)
 
     # ------------------------------------------------------------------ simulation
     def step(self, n: int = 1) -> None:

@@ -76,6 +76,23 @@ class Simulation:
             self.client.disconnect()
             self.client = None
 
+    def link_frame_pose(self, body: int) -> np.ndarray:
+        """(4, 4) world pose of a body's URDF base-link frame: PyBullet reports the centre-of-mass
+        frame, converted here with the inertial frame from getDynamicsInfo."""
+        pos, quat = self.client.getBasePositionAndOrientation(body)
+        return pose_to_matrix(pos, quat) @ invert(self._T_link_com(body))
+
+    def set_link_frame_pose(self, body: int, T_world_link: np.ndarray) -> None:
+        """Teleport a body's base-link frame to ``T_world_link`` (4, 4) and stop it."""
+        T_com = np.asarray(T_world_link, float) @ self._T_link_com(body)
+        self.client.resetBasePositionAndOrientation(body, T_com[:3, 3].tolist(),
+                                                    Rotation.from_matrix(T_com[:3, :3]).as_quat().tolist())
+        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+
+    def _T_link_com(self, body: int) -> np.ndarray:
+        info = self.client.getDynamicsInfo(body, -1)
+        return pose_to_matrix(info[3], info[4])
+
     def __enter__(self):
         return self
 
@@ -132,23 +149,13 @@ class World(Simulation):
             k += 1
         return f"{base}_{k}"
 
-    def _T_link_com(self, body: int) -> np.ndarray:
-        info = self.client.getDynamicsInfo(body, -1)
-        return pose_to_matrix(info[3], info[4])
-
     def object_pose(self, name: str) -> np.ndarray:
         """(4, 4) world pose of the object's URDF base-link frame (not the centre of mass)."""
-        body = self.objects[name].body
-        pos, quat = self.client.getBasePositionAndOrientation(body)
-        return pose_to_matrix(pos, quat) @ invert(self._T_link_com(body))
+        return self.link_frame_pose(self.objects[name].body)
 
     def set_object_pose(self, name: str, T_world_link: np.ndarray) -> None:
         """Teleport an object's base-link frame to ``T_world_link`` and stop it."""
-        body = self.objects[name].body
-        T_com = np.asarray(T_world_link, float) @ self._T_link_com(body)
-        self.client.resetBasePositionAndOrientation(body, T_com[:3, 3].tolist(),
-                                                    Rotation.from_matrix(T_com[:3, :3]).as_quat().tolist())
-        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+        self.set_link_frame_pose(self.objects[name].body, T_world_link)
 
     def object_speed(self, name: str) -> float:
         """Linear speed (m/s) plus angular speed times 5 cm (a point on the object's rim)."""
