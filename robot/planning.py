@@ -100,7 +100,7 @@ def _counting(problem: PlanningProblem) -> tuple[PlanningProblem, list[int]]:
 
 # --------------------------------------------------------------------------- edges
 @lru_cache(maxsize=512)
-def _bisection_order(k: int) -> np.ndarray:
+def bisection_order(k: int) -> np.ndarray:
     """Indices 0..k-1 in bisection order: middle first, then the middles of the halves, ..."""
     order, queue = [], deque([(0, k - 1)])
     while queue:
@@ -116,7 +116,7 @@ def _bisection_order(k: int) -> np.ndarray:
 
 def _first_invalid(states: np.ndarray, problem: PlanningProblem) -> int | None:
     """Index of an invalid state of ``states`` (k, n) checked in bisection order, or None."""
-    for i in _bisection_order(len(states)):
+    for i in bisection_order(len(states)):
         if not problem.is_valid(states[i]):
             return int(i)
     return None

@@ -54,7 +54,7 @@ from robot.arm import top_down
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.motion import dense_check, plan_motion, problem_for, using_scene
 from robot.objects import ObjectModel, builtin_object_set
-from robot.planning import PlanningProblem, edge_valid, interpolate, path_length
+from robot.planning import PlanningProblem, bisection_order, edge_valid, interpolate, path_length
 from robot.world import World
 
 QUERIES_PER_SCENE = 10
@@ -257,7 +257,7 @@ def _ompl_setup(problem: PlanningProblem, planning_config, *, native: bool):
 
             def checkMotion(self, s1, s2) -> bool:
                 states = interpolate(to_q(s1), to_q(s2), problem)[1:]
-                return all(is_valid(states[i]) for i in _bisection(len(states)))
+                return all(is_valid(states[i]) for i in bisection_order(len(states)))
 
         mv = OurEdges(si)
         si.setMotionValidator(mv)
@@ -266,20 +266,6 @@ def _ompl_setup(problem: PlanningProblem, planning_config, *, native: bool):
     planner.setRange(float(planning_config.range_rad))
     ss.setPlanner(planner)
     return ss, space, keep
-
-
-def _bisection(k: int) -> list[int]:
-    """0..k-1 middle first, then the middles of the halves (the order our planner checks edges in)."""
-    order, stack = [], [(0, k - 1)]
-    while stack:
-        nxt = []
-        for lo, hi in stack:
-            if lo <= hi:
-                mid = (lo + hi) // 2
-                order.append(mid)
-                nxt += [(lo, mid - 1), (mid + 1, hi)]
-        stack = nxt
-    return order
 
 
 def ompl_plan(problem: PlanningProblem, start: np.ndarray, goal: np.ndarray, planning_config, *,
