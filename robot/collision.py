@@ -813,16 +813,27 @@ class RobotCollisionModel:
 
     def tcp_step_count(self, a: np.ndarray, b: np.ndarray, max_ee_step: float) -> int:
         """Steps needed along the joint-space segment a -> b (each (n,)) so that no step moves the
-        TCP more than ``max_ee_step`` (m): the TCP path length, measured along a polyline through
-        evenly spaced configurations (one per 0.1 rad of the largest joint change, 2 to 32
-        segments), over ``max_ee_step``. For ``PlanningProblem.edge_extra``."""
+        TCP more than ``max_ee_step`` (m). For ``PlanningProblem.edge_extra``; see
+        :meth:`tcp_step_counts`."""
+        return int(self.tcp_step_counts(np.asarray(a, float)[None], np.asarray(b, float)[None], max_ee_step)[0])
+
+    def tcp_step_counts(self, a: np.ndarray, b: np.ndarray, max_ee_step: float) -> np.ndarray:
+        """:meth:`tcp_step_count` of many segments a[i] -> b[i] ((m, n) each) in one batched forward
+        kinematics call: the TCP path length, measured along a polyline through evenly spaced
+        configurations (one per 0.1 rad of the largest joint change, 2 to 32 segments), over
+        ``max_ee_step``. Returns (m,) int."""
         if not max_ee_step > 0:
             raise ValueError(f"max_ee_step must be > 0 m, got {max_ee_step!r}")
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        segments = int(np.clip(np.ceil(np.max(np.abs(b - a)) / 0.1), 2, 32))
-        s = np.linspace(0.0, 1.0, segments + 1)[:, None]
-        p = self.tcp_pose(a + s * (b - a))[:, :3, 3]
-        return int(np.ceil(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() / max_ee_step))
+        a, b = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float))
+        segments = np.clip(np.ceil(np.max(np.abs(b - a), axis=1) / 0.1), 2, 32).astype(np.intp)
+        owner = np.repeat(np.arange(len(a)), segments + 1)
+        first = np.repeat(np.cumsum(segments + 1) - (segments + 1), segments + 1)
+        s = ((np.arange(len(owner)) - first) / segments[owner])[:, None]
+        p = self.tcp_pose(a[owner] + s * (b - a)[owner])[:, :3, 3]
+        d = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        d[np.flatnonzero(np.diff(owner))] = 0.0  # no length between one segment's end and the next's start
+        length = np.bincount(owner[1:], weights=d, minlength=len(a))
+        return np.ceil(length / max_ee_step).astype(np.intp)
 
     def within_limits(self, q: np.ndarray) -> bool:
         """Whether ``q`` (n,) lies within the joint limits."""

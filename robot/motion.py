@@ -57,9 +57,6 @@ from robot.planning import (PlanningProblem, PlanResult, Trajectory, check_traje
 #: Smoothing attempts of :func:`plan_motion` (each with edges checked 2x finer than the last)
 #: before a trajectory failing the dense re-check becomes a failure.
 DENSE_ATTEMPTS = 3
-#: Joint change (rad) per TCP polyline segment of RobotCollisionModel.tcp_step_count; edges below
-#: twice this are measured with 2 segments (the batched path of :func:`dense_states`).
-_TCP_SEGMENT_RAD = 0.1
 
 
 def _finite_limits(model: RobotCollisionModel) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +125,7 @@ def dense_states(model: RobotCollisionModel, positions: np.ndarray, joint_step: 
     The same states as :func:`robot.planning.interpolate` with ``max_step = joint_step`` (rad) and
     ``edge_extra = model.tcp_step_count(., ., ee_step)`` (m) on each edge — that edge's
     ``max(ceil(max_i |dq_i| / joint_step), tcp steps, 1)`` steps — with the TCP path lengths of
-    all short edges from one batched forward-kinematics call instead of one call per edge.
+    all edges from one batched forward-kinematics call instead of one call per edge.
 
     Returns
     -------
@@ -141,15 +138,7 @@ def dense_states(model: RobotCollisionModel, positions: np.ndarray, joint_step: 
     a, b = q[:-1], q[1:]
     span = np.abs(b - a).max(1)
     steps = np.ceil(span / joint_step).astype(np.intp)
-    short = span <= 2 * _TCP_SEGMENT_RAD  # tcp_step_count uses 2 segments on these
-    p = model.tcp_pose(np.vstack([q, (a[short] + b[short]) / 2]))[:, :3, 3]
-    mid = p[len(q):]
-    idx = np.flatnonzero(short)
-    arc = np.linalg.norm(mid - p[idx], axis=1) + np.linalg.norm(p[idx + 1] - mid, axis=1)
-    tcp = np.zeros(len(a), dtype=np.intp)
-    tcp[idx] = np.ceil(arc / ee_step).astype(np.intp)
-    for i in np.flatnonzero(~short):
-        tcp[i] = model.tcp_step_count(a[i], b[i], ee_step)
+    tcp = model.tcp_step_counts(a, b, ee_step)
     steps = np.maximum(np.maximum(steps, tcp), 1)
     owner = np.repeat(np.arange(len(a)), steps)
     first = np.repeat(np.cumsum(steps) - steps, steps)
