@@ -54,7 +54,7 @@ objects:
   settle_speed: 0.005         # m/s, an object is at rest below this speed
 
 segmentation:
-  backend: geometric              # geometric | oracle; geometric: table plane + clustering (default); oracle: simulator masks, debugging only
+  backend: geometric              # geometric | oracle | florence2_sam2; geometric: table plane + clustering (default); oracle: simulator masks, debugging only; florence2_sam2: the paper's Florence-2 boxes + SAM2 masks (needs the models extra and weights)
   geometric:
     seed: 0                       # RANSAC random seed
     plane_distance: 0.006         # m, RANSAC inlier distance to the table plane
@@ -79,9 +79,24 @@ segmentation:
     border_px: 3                  # px, boundary band decided by colour where depth cannot
     hole_fill_px: 1500            # px, largest hole (missing or above-table depth) filled
     speck_px: 30                  # px, smaller pieces of a mask are removed
+  florence2_sam2:
+    florence_model: florence-community/Florence-2-base  # Florence-2 checkpoint: Hugging Face id or folder (transformers-native, e.g. florence-community/Florence-2-large)
+    sam2_model: facebook/sam2.1-hiera-tiny  # SAM2 checkpoint: Hugging Face id or folder (e.g. facebook/sam2.1-hiera-small)
+    weights_dir: ""               # folder of downloaded models, looked in before the Hugging Face cache ("": the cache only)
+    allow_download: false         # let huggingface_hub download missing weights (false: local files only; HF_HUB_OFFLINE wins)
+    device: auto                  # auto | cpu | cuda | cuda:float16 | cuda:float32; auto: CUDA in float16 when available, else the CPU in float32
+    task: od                      # od | grounding; od: <OD> boxes, the prompt selects by label and attributes; grounding: the prompt is Florence-2's phrase
+    num_beams: 3                  # beam width of Florence-2's generation
+    max_new_tokens: 1024          # tokens, longest generated answer
+    mask_threshold: 0.0           # logit, SAM2 mask logits above this are the object
+    min_depth_pixels: 50          # px, mask pixels with depth a detection needs
+    min_workspace_fraction: 0.5   # share of a mask's points that must lie in the workspace
+    min_height: 0.005             # m, a detection must reach this high above the table plane (drops the table)
+    nms_iou: 0.7                  # a mask overlapping a better one by more than this IoU is a duplicate
+    seed: 0                       # RANSAC seed of the table plane
 
 depth:
-  backend: filtered               # sensor | filtered; sensor: raw depth; filtered: flying pixels removed, small holes filled, smoothed
+  backend: filtered               # sensor | filtered | depth_anything_v2; sensor: raw depth; filtered: flying pixels removed, small holes filled, smoothed; depth_anything_v2: the paper's monocular depth aligned to the sensor (needs the models extra and weights)
   filtered:
     window_px: 5                  # px, odd window of the flying-pixel median
     flying_threshold: 0.005       # m at 1 m, drop depths this far from the local median (scales with depth)
@@ -94,9 +109,15 @@ depth:
   alignment:
     min_pixels: 50                # px, valid pixels the mask needs to align
     iterations: 5                 # reweighting iterations of the scale-and-shift fit
+  depth_anything_v2:
+    model: depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf  # checkpoint: Hugging Face id or folder (relative: depth-anything/Depth-Anything-V2-Small-hf)
+    weights_dir: ""               # folder of downloaded models, looked in before the Hugging Face cache ("": the cache only)
+    allow_download: false         # let huggingface_hub download missing weights (false: local files only; HF_HUB_OFFLINE wins)
+    device: auto                  # auto | cpu | cuda | cuda:float16 | cuda:float32; auto: CUDA in float16 when available, else the CPU in float32
+    kind: auto                    # auto | metric | relative; metric: median-ratio alignment; relative: scale and shift in inverse depth; auto: the checkpoint's depth_estimation_type
 
 generation:
-  backend: completion             # completion | hull; completion: single-view shape completion (default); hull: convex hull to the table (baseline)
+  backend: completion             # completion | hull | hunyuan3d; completion: single-view shape completion (default); hull: convex hull to the table (baseline); hunyuan3d: Hunyuan3D-2 + FlashVDM (the paper's; the models extra and weights)
   completion:
     candidates: [box, cylinder_upright, cylinder_lying, sphere, revolution, carve] # candidate shapes: primitives (box, cylinder_upright, cylinder_lying, sphere, revolution) and carve
     voxel_size: 0.004             # m, grid step of symmetric carving
@@ -123,6 +144,29 @@ generation:
   hull:
     below_table: 0.005            # m, observed points lower than this under the support plane are dropped as noise
     min_points: 30                # fewer observed points is an error
+  hunyuan3d:
+    model: tencent/Hunyuan3D-2    # Hugging Face id of the weights repository, or a folder holding the subfolders below
+    weights_dir: ""               # folder of downloaded models searched for <model>, <owner>--<name> or <name> before the Hugging Face cache
+    dit_subfolder: hunyuan3d-dit-v2-0-turbo # the DiT (with its conditioner and VAE): hunyuan3d-dit-v2-0-turbo (distilled), hunyuan3d-dit-v2-0 (50 steps), ...
+    vae_subfolder: hunyuan3d-vae-v2-0-turbo # VAE loaded in place of the DiT's own (FlashVDM's turbo VAE); empty: keep the DiT folder's VAE
+    variant: fp16                 # weights file model.<variant>.safetensors; empty: model.safetensors
+    allow_download: false         # download the two subfolders into the Hugging Face cache when they are not local (HF_HUB_OFFLINE still wins)
+    device: auto                  # auto | cpu | cuda | cuda:float16 | cuda:float32; auto: CUDA in float16 when available, else the CPU in float32
+    steps: 5                      # flow-matching steps: 3-5 for the distilled turbo DiT, 50 for the base one
+    guidance_scale: 5.0           # classifier-free guidance (the turbo DiT takes it as an embedded input instead)
+    octree_resolution: 380        # cells, decoding grid cells per axis (finest level)
+    decoding: flashvdm            # flashvdm | hierarchical | dense; flashvdm: octree + adaptive key-value selection; hierarchical: octree only; dense: the full grid
+    topk_mode: mean               # mean | merge; FlashVDM's key-value selection: top-k by mean similarity, or the union of active tokens
+    surface: mc                   # mc | dmc; surface extraction: marching cubes (scikit-image) or differentiable (needs the diso package)
+    num_chunks: 200000            # queries, field queries decoded per batch (GPU memory against speed)
+    box: 1.01                     # canonical units, the field is decoded in the cube [-box, box]^3
+    mc_level: 0.0                 # logit, iso-level of the occupancy logits
+    border_ratio: 0.15            # the object fills 1 - this of the conditioning image
+    crop_margin: 8                # px, the RGBA crop extends this far around the mask's bounding box
+    min_mask_pixels: 64           # px, a smaller mask is an error
+    min_points: 30                # fewer observed points is an error (registration needs them)
+    watertight_voxels: 128        # voxels, a mesh that hole filling cannot close is re-meshed on a grid of this many voxels along its longest side
+    seed: 0                       # seeds the initial latents
 
 registration:
   backend: fpfh_ransac_icp        # fpfh_ransac_icp | icp; fpfh_ransac_icp: initial scale, FPFH + RANSAC with scale, ICP (default, the paper's); icp: ICP only

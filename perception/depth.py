@@ -23,6 +23,9 @@ Backends
      ``smooth_sigma_depth``) over the mask, with the outside set to 0 so that nothing across the
      mask's edge or a depth step weighs in.
 
+- ``depth_anything_v2`` (optional, the ``models`` extra): Depth Anything v2 on the image, aligned
+  to the sensor over the mask as below (:mod:`perception.depth_anything`).
+
 Alignment (for monocular predictions, e.g. Depth Anything v2)
 -------------------------------------------------------------
 - :func:`align_median_ratio` — metric predictions: one scale, the median over the mask of
@@ -37,6 +40,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from perception.depth_anything import DepthAnythingConfig, refine as refine_depth_anything  # optional: no torch at import
 from perception.params import spec as _spec
 
 
@@ -66,10 +70,12 @@ class AlignmentConfig:
 class DepthConfig:
     """The depth stage's section."""
 
-    backend: Literal["sensor", "filtered"] = field(default="filtered", metadata=_spec(
-        doc="sensor: raw depth; filtered: flying pixels removed, small holes filled, smoothed"))
+    backend: Literal["sensor", "filtered", "depth_anything_v2"] = field(default="filtered", metadata=_spec(
+        doc="sensor: raw depth; filtered: flying pixels removed, small holes filled, smoothed; "
+            "depth_anything_v2: the paper's monocular depth aligned to the sensor (needs the models extra and weights)"))
     filtered: FilteredDepthConfig = FilteredDepthConfig()
     alignment: AlignmentConfig = AlignmentConfig()
+    depth_anything_v2: DepthAnythingConfig = DepthAnythingConfig()
 
 
 BOUNDARY_OFFSET_PX = 0.75  # a window whose valid pixels' centroid is this far off-centre is one-sided
@@ -247,7 +253,7 @@ def refine_filtered(frame, mask: np.ndarray, config=None) -> np.ndarray:
     return out
 
 
-DEPTH = {"sensor": refine_sensor, "filtered": refine_filtered}
+DEPTH = {"sensor": refine_sensor, "filtered": refine_filtered, "depth_anything_v2": refine_depth_anything}
 
 
 # --------------------------------------------------------------------------- alignment

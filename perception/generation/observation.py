@@ -53,6 +53,8 @@ class Observation:
     table_plane : (4,) float or None: ... unless given here as (a, b, c, d) with a x + b y + c z + d = 0
         (either sign: the normal is turned towards the camera)
     normals : (N, 3) float or None, world frame, unit, per observed point
+    rgb : (H, W, 3) uint8 or None, the frame's colour image (the generators that condition on the
+        object's appearance, such as hunyuan3d, crop it with the mask)
     """
 
     points: np.ndarray
@@ -63,6 +65,7 @@ class Observation:
     table_height: float = 0.0
     table_plane: np.ndarray | None = None
     normals: np.ndarray | None = None
+    rgb: np.ndarray | None = None
 
     @classmethod
     def from_frame(cls, frame, mask: np.ndarray, table_height: float, depth: np.ndarray | None = None):
@@ -71,7 +74,8 @@ class Observation:
         depth = frame.depth if depth is None else depth
         pts, _ = back_project(depth, frame.K, mask)
         return cls(points=transform_points(frame.T_world_camera, pts), T_world_camera=frame.T_world_camera,
-                   K=frame.K, mask=np.asarray(mask, bool), depth=depth, table_height=float(table_height))
+                   K=frame.K, mask=np.asarray(mask, bool), depth=depth, table_height=float(table_height),
+                   rgb=frame.rgb)
 
     def check(self, min_points: int) -> None:
         """Raise ValueError naming the offending value when the observation cannot be used."""

@@ -9,6 +9,7 @@ import pytest
 from app.config import Config
 from app.perceive import perceive, record_perceived
 from app.record import SessionReader, SessionWriter, object_id
+from perception.models import BackendUnavailable
 from perception.depth import DEPTH
 from perception.generation import GENERATORS
 from perception.metrics import surface_metrics
@@ -64,7 +65,11 @@ def test_every_registered_backend_runs(scene, seg, depth, gen, reg):
     world, frame, render = scene
     cfg = Config().replace({"segmentation.backend": seg, "depth.backend": depth, "generation.backend": gen,
                             "registration.backend": reg})
-    result = perceive(frame, cfg, "", truth=render.body, exclude_ids=exclude(world))
+    try:
+        result = perceive(frame, cfg, "", truth=render.body, exclude_ids=exclude(world))
+    except BackendUnavailable as e:  # a models-extra backend, here without torch or weights: its one sentence
+        assert "pip install" in str(e) or "weights" in str(e) or "model" in str(e)
+        pytest.skip(str(e))
     assert len(result.objects) == 2
     for p in result.objects:
         assert p.registered is not None and p.registered.mesh.is_watertight, p.reason

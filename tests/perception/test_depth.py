@@ -4,6 +4,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from app.config import Config
+from perception.models import BackendUnavailable
 from perception.depth import (DEPTH, DepthConfig, FilteredDepthConfig, align_median_ratio,
                               align_scale_shift_inverse)
 from perception.frame import Frame, intrinsic_matrix
@@ -57,7 +58,11 @@ def test_outside_the_mask_is_zero(scene):
     world, frame, render = scene
     mask = render.body == world.objects["soup_can"].body
     for name, refine in DEPTH.items():
-        out = refine(frame, mask, None)
+        try:
+            out = refine(frame, mask, None)
+        except BackendUnavailable as e:  # a models-extra backend here without torch or weights
+            assert "pip install" in str(e) or "weights" in str(e) or "model" in str(e), name
+            continue
         assert out.dtype == np.float32 and out.shape == frame.depth.shape
         assert not out[~mask].any(), name
     assert np.array_equal(DEPTH["sensor"](frame, mask, None)[mask], frame.depth[mask])

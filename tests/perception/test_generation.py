@@ -59,7 +59,8 @@ def scenes(tmp_path_factory):
         }
 
 
-@pytest.mark.parametrize("name", sorted(GENERATORS))
+# the embedded generators (observed frame, no weights); hunyuan3d has its own tests (test_hunyuan3d.py)
+@pytest.mark.parametrize("name", sorted(set(GENERATORS) & {"completion", "hull"}))
 @pytest.mark.parametrize("scene", ["box", "upright_can", "lying_can"])
 def test_every_generator_gives_a_closed_mesh_on_the_table(scenes, name, scene):
     obs, _ = scenes[scene]

@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from app.config import Config
+from perception.models import BackendUnavailable
 from perception.segmentation import SEGMENTERS, GeometricConfig, SegmentationConfig
 from perception.segmentation.geometric import check_workspace
 from perception.segmentation.prompt import COLOUR_NAMES, colour_names, parse, select
@@ -275,8 +276,12 @@ def test_every_registered_backend_runs(prompt_scene):
     world, frame, render, ws = prompt_scene
     exclude = set(world.static_ids.values()) | {world.arm.body}
     for name, segment in SEGMENTERS.items():
-        res = segment(frame, "", SegmentationConfig(backend=name), workspace=ws, truth=render.body,
-                      exclude_ids=exclude)
+        try:
+            res = segment(frame, "", SegmentationConfig(backend=name), workspace=ws, truth=render.body,
+                          exclude_ids=exclude)
+        except BackendUnavailable as e:  # a models-extra backend here without torch or weights
+            assert "pip install" in str(e) or "weights" in str(e) or "model" in str(e), name
+            continue
         assert len(res.detections) == 5, name
         assert res.timings_ms["total"] > 0 and res.message
         for d in res.detections:
