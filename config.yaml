@@ -339,6 +339,47 @@ planning:
   acceleration_scale: 1.0     # fraction of the robot's joint acceleration limits
   dt: 0.01                    # s, trajectory sampling period
 
+execution:
+  position_gain: 0.3              # PyBullet motor positionGain (Kp) of the arm joints
+  velocity_gain: 1.0              # PyBullet motor velocityGain (Kd) of the arm joints
+  max_force_scale: 1.0            # motor force limit = URDF joint effort x this
+  goal_tolerance_rad: 0.005       # rad, every joint within this of the final set point ends a motion
+  settle_velocity: 0.05           # rad/s, and every joint slower than this
+  settle_timeout_s: 1.0           # s, longest hold of the final set point after a trajectory
+  start_tolerance_rad: 0.05       # rad, a trajectory starting further than this from the arm is refused
+  abort_tracking_error_rad: 0.3   # rad, following error that stops a motion (the controller's fault)
+  move_speed_scale: 1.0           # move_to, follow_path: fraction of the robot's velocity and acceleration limits
+  path_blend_rad: 0.05            # rad, follow_path: corner blend of the dense path's time parameterisation (0: rest at every state)
+  contact_force_min: 0.5          # N, a contact counts from this normal force
+  gripper_force: 0.0              # N, force (N m for revolute joints) limit per gripper joint (0: the robot's gripper.force, urdf/robots.yaml)
+  gripper_lead_fraction: 0.1      # the gripper set point leads the measured drive by this fraction of the stroke while it runs freely: the speed (1: straight to the target under the force limit)
+  squeeze_fraction: 0.5           # and by this once it is slowed by an object: the squeeze
+  gripper_timeout_s: 2.0          # s, longest close or open
+  gripper_stall_rate: 0.1         # 1/s, the drive counts as stopped below this speed, strokes per second
+  gripper_stall_time_s: 0.1       # s, over this window
+  holding_fraction: 0.97          # a drive stopped short of this fraction of closed has something between the fingers
+  contact_sensing: true           # holding also needs both fingers pushing on one body (finger force sensors); off: the drive alone
+
+run:
+  prompt: ""                      # objects to pick (segmentation prompt; empty: all); --prompt overrides
+  max_attempts_per_object: 3      # attempts on one physical object before it is skipped
+  max_attempts: 0                 # attempts in all (0: max_attempts_per_object x objects on the table)
+  max_frames: 0                   # frames captured at most (0: 2 x max_attempts + 2)
+  grasp_candidates: 64            # grasps sampled per attempt
+  grasp_options: 3                # valid grasps tried (best first) until the motion to one plans
+  approach_speed_scale: 0.5       # approach, lift and retreat at this fraction of the robot's limits
+  path_blend_rad: 0.01            # rad, corners of the validated approach and lift paths are blended by at most this (0: rest at every state)
+  carry_margin: 0.02              # m, clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)
+  place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
+  max_extra_lift: 0.15            # m, when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer
+  release_rise: 0.08              # m, after the release the hand rises straight up this far before it turns home
+  place_yaws: 8                   # hand turns about the vertical tried over the bin (per half turn)
+  match_distance: 0.05            # m, a newly perceived object within this (horizontally) of an earlier one is the same object
+  change_threshold: 0.015         # m, a depth change above this is a change of the scene
+  change_min_pixels: 150          # px, a connected change this large (outside the placed object) means the scene changed: perceive again
+  reuse_tolerance: 0.005          # m, perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body
+  blocked_overlap: 0.01           # m, an object is blocked when another body's bottom lies above its top less this, their footprints overlapping
+
 sandbox:
   image_width: 800                # px, grasps.png width
   image_height: 600               # px, grasps.png height

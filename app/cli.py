@@ -37,12 +37,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="twinpick", description="Single-view meshes, a PyBullet digital twin and pick-and-place.", epilog=EPILOG)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    run = sub.add_parser("run", help="build the world, capture a frame and write a session record",
-                         description="Build the simulated world with objects on the table, capture an RGB-D frame "
-                                     "and write a twinpick-session/1 record.", epilog=EPILOG)
+    run = sub.add_parser("run", help="pick and place every object into the bin, recording a session",
+                         description="Build the simulated world with objects on the table; then, until no prompted "
+                                     "object is left: capture an RGB-D frame, perceive the objects, build the twin, "
+                                     "validate grasps, plan and execute the pick and the placement in the bin, observe "
+                                     "the outcome. Writes a twinpick-session/1 record with summary.json.", epilog=EPILOG)
     run.add_argument("--objects", type=Path, metavar="DIR",
                      help="object set: one subfolder per object with model.urdf (default: built-in household shapes)")
     run.add_argument("--n-objects", type=int, metavar="N", help="objects on the table (default objects.n_objects)")
+    run.add_argument("--prompt", metavar="TEXT", help="which objects to pick, e.g. 'the red one', 'largest' "
+                                                      "(default run.prompt: all)")
     run.add_argument("--out", type=Path, metavar="DIR", help="session folder (default: a new timestamped folder under sessions/)")
     run.add_argument("--gui", action="store_true", help="open the PyBullet window where a display exists")
     _common(run)
@@ -103,6 +107,20 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     _common(bg)
     bg.set_defaults(func=cmd_bench_grasp)
+
+    bk = bsub.add_parser("pick", help="Table III: pick-and-place success and makespan over rounds of objects",
+                         description="R rounds of the task runner, each with N objects placed at random (a session "
+                                     "record each under OUT/sessions/). Prints the share of objects truly in the bin, "
+                                     "the success rate, the runner's agreement with the truth, makespan per 10 "
+                                     "objects and compute per object; writes OUT/pick.json. Ablation rows through "
+                                     "--set, e.g. --set generation.backend=hull or --set grasping.sampler=centroid.",
+                         epilog=EPILOG)
+    bk.add_argument("--objects", type=Path, metavar="DIR", help="object set (default: built-in shapes)")
+    bk.add_argument("--rounds", type=int, default=5, metavar="R", help="rounds (default 5)")
+    bk.add_argument("--n-objects", type=int, default=8, metavar="N", help="objects per round (default 8)")
+    bk.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    _common(bk)
+    bk.set_defaults(func=cmd_bench_pick)
     return parser
 
 
@@ -121,7 +139,8 @@ def cmd_run(args) -> int:
     config = load_config(args.config, overrides)
     out = _session_dir(args.out, config.session.out_root)
     progress = Progress(args.quiet)
-    path = run_session(config, out, seed=args.seed, objects=args.objects, gui=args.gui, progress=progress)
+    path = run_session(config, out, seed=args.seed, objects=args.objects, gui=args.gui, prompt=args.prompt,
+                       progress=progress)
     print(path)
     return 0
 
@@ -175,6 +194,21 @@ def cmd_bench_grasp(args) -> int:
     return 0
 
 
+def cmd_bench_pick(args) -> int:
+    from app.bench import pick as bench
+
+    config = load_config(args.config, args.set)
+    progress = Progress(args.quiet)
+    if args.objects is not None:  # a bad --objects fails before any round starts
+        from robot.objects import load_object_set
+        load_object_set(args.objects)
+    result = bench.run(config, args.objects, rounds=args.rounds, n_objects=args.n_objects, seed=args.seed,
+                       out=args.out, label=", ".join(args.set), progress=progress)
+    print(bench.format_table(result))
+    print(f"\nwritten {args.out / 'pick.json'}")
+    return 0
+
+
 def cmd_bench_planning(args) -> int:
     from app.bench import planning as bench
 
@@ -189,6 +223,7 @@ def cmd_bench_planning(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     from app.sandbox import SandboxError
+    from perception.models import BackendUnavailable
     from robot.bodies import BodyError
     from robot.objects import ObjectSetError
 
@@ -196,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, RecordError, ObjectSetError, SandboxError, BodyError) as e:
+    except (ConfigError, RecordError, ObjectSetError, SandboxError, BodyError, BackendUnavailable) as e:
         print(f"twinpick: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -23,17 +23,20 @@ from typing import Any, Literal, Mapping
 
 import yaml
 
+from app.orchestrator import RunConfig
 from app.sandbox import SandboxConfig
 from grasping.samplers import AntipodalConfig, CentroidConfig
 from grasping.validation import ValidationConfig
 from perception.depth import DepthConfig
 from perception.generation.completion import CompletionConfig
 from perception.generation.hull import HullConfig
+from perception.generation.hunyuan3d import Hunyuan3DConfig
 from perception.params import spec
 from perception.registration import FpfhRansacIcpConfig, IcpConfig
 from perception.segmentation import SegmentationConfig
 from robot.bodies import BodyConfig
 from robot.collision import CollisionConfig
+from robot.execution import ExecutionConfig
 
 ROOT_CONFIG = Path(__file__).resolve().parent.parent / "config.yaml"
 
@@ -129,10 +132,12 @@ class PlanningConfig:
 
 @dataclass(frozen=True)
 class GenerationConfig:
-    backend: Literal["completion", "hull"] = field(default="completion", metadata=spec(
-        doc="completion: single-view shape completion (default); hull: convex hull to the table (baseline)"))
+    backend: Literal["completion", "hull", "hunyuan3d"] = field(default="completion", metadata=spec(
+        doc="completion: single-view shape completion (default); hull: convex hull to the table (baseline); "
+            "hunyuan3d: Hunyuan3D-2 + FlashVDM (the paper's; the models extra and weights)"))
     completion: CompletionConfig = CompletionConfig()
     hull: HullConfig = HullConfig()
+    hunyuan3d: Hunyuan3DConfig = Hunyuan3DConfig()
 
 
 @dataclass(frozen=True)
@@ -171,6 +176,8 @@ class Config:
     bodies: BodyConfig = BodyConfig()
     collision: CollisionConfig = CollisionConfig()
     planning: PlanningConfig = PlanningConfig()
+    execution: ExecutionConfig = ExecutionConfig()
+    run: RunConfig = RunConfig()
     sandbox: SandboxConfig = SandboxConfig()
     session: SessionConfig = SessionConfig()
 

@@ -1,57 +1,567 @@
-"""The orchestrator: the only place that orders the stages.
+"""The orchestrator: the task runner's loop, and the only place that orders the stages.
 
-For now a run builds the world, places the objects, captures a frame and writes the session
-record; later stages (perception, twin, grasps, planning, execution) join this loop.
+``run_session`` builds the world (reality) and the twin (belief), then:
+
+1. **capture** a frame (``frames/<fid>/``) and **perceive** every object on the table
+   (:func:`app.perceive.perceive`); the prompt selects the *targets* among them
+   (:func:`perception.segmentation.prompt.select`); every registered object, target or not,
+   becomes a twin body (:func:`robot.bodies.make_body`) so that grasps and motions avoid it.
+2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
+   attempts, not tried since the scene last changed, and not *blocked* (another body rests on it:
+   overlapping footprints, its bottom at or above this one's top less 1 cm); the most
+   free-standing first (largest horizontal gap to its nearest neighbour). An attempt that fails
+   without moving anything (no valid grasp, no plan) leaves the scene as it was, so that object
+   waits until something changed; when every remaining target has failed so, the runner looks
+   again (a new frame, perceived anew) and retries.
+3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
+   against the twin, steps executed in the world, the gripper observed).
+4. **observe**: a new frame after anything moved. After a claimed placement, when nothing else in
+   the workspace changed (:func:`perception.change.changed_region`, the placed object's mask
+   ignored), the twin just loses that body; otherwise (a miss, a drop, a nudged neighbour)
+   everything is perceived again. A new perception matches objects to the earlier ones by
+   position (``run.match_distance``), so attempts count per physical object.
+5. Repeat until no target is left to try, or ``run.max_attempts`` / ``run.max_frames``.
+
+Object ids are per perception (``obj_000``, ``obj_001``, ... over the run): perceiving again gives
+new ids; ``perception.json`` names its frame and its *track* (the physical object). Every failure
+(nothing detected, a failed registration or body, no valid grasp, a planning failure, a miss, a
+drop, a collision) is an ``outcome.json`` with its reason and an event; nothing but the end (or
+Ctrl-C, which leaves a readable record marked "aborted") stops the run.
+
+Outcomes and the truth
+----------------------
+The runner's judgement (``outcome.json`` ``placed``) is what the robot observed
+(:mod:`app.pick`). The world's truth is read only here and only for evaluation: after each attempt
+the true objects inside the bin (their true mesh's centroid in the bin's inner volume,
+:meth:`robot.scene.StaticScene.inside_bin`) — ``outcome.json`` ``truth`` — and at the end
+``summary.json`` counts both, listing every disagreement.
+
+summary.json: ``attempts`` (pick attempts: grasps sought for a target), ``successes`` (placed, as
+the runner judged, without a collision: Table III's success), ``success_rate``, ``claimed_placed``
+(the runner's placements, collisions or not), ``truth_successes`` (attempts after which their object
+truly lay in the bin), ``collisions``, ``percent_cleared`` (true objects in the bin / objects placed
+on the table, %), ``disagreements`` (attempts whose claimed placement differs from the truth),
+``makespan_s`` = ``compute_s`` +
+``motion_s`` (compute: perception, twin bodies, grasps and planning; motion: the executed steps'
+simulated duration at the robot's limits), ``compute_per_object_s`` (per attempt: its share of its
+frame's perception, plus its grasps and planning), ``twin_per_object_s`` (its share of building
+the frame's twin bodies, apart: the convex decomposition dominates it), per-stage timings (mean,
+std, median, n; ms).
 """
 from __future__ import annotations
 
+import dataclasses
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from app.record import SessionWriter, frame_id
+from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
+from app.pick import AttemptResult, MotionPlanner, attempt
+from app.record import SessionWriter, frame_id, object_id
+from grasping.gripper import GripperModel
+from grasping.samplers import SAMPLERS
+from grasping.validation import GraspValidator
+from perception.change import changed_region
+from perception.params import spec
+from perception.segmentation.prompt import select
+from perception.transforms import pose_dict
+from robot.bodies import BodyError, make_body
+from robot.execution import ExecutionConfig
 from robot.objects import builtin_object_set, load_object_set
+from robot.steps import steps_to_record
+from robot.twin import Twin
 from robot.world import World
 
 
+@dataclass(frozen=True)
+class RunConfig:
+    """The task runner's loop."""
+
+    prompt: str = field(default="", metadata=spec(doc="objects to pick (segmentation prompt; empty: all); --prompt overrides"))
+    max_attempts_per_object: int = field(default=3, metadata=spec("", 1, 100, "attempts on one physical object before it is skipped"))
+    max_attempts: int = field(default=0, metadata=spec("", 0, 10000, "attempts in all (0: max_attempts_per_object x objects on the table)"))
+    max_frames: int = field(default=0, metadata=spec("", 0, 10000, "frames captured at most (0: 2 x max_attempts + 2)"))
+    grasp_candidates: int = field(default=64, metadata=spec("", 1, 10000, "grasps sampled per attempt"))
+    grasp_options: int = field(default=3, metadata=spec("", 1, 100, "valid grasps tried (best first) until the motion to one plans"))
+    approach_speed_scale: float = field(default=0.5, metadata=spec("", 0.01, 1.0, "approach, lift and retreat at this fraction of the robot's limits"))
+    path_blend_rad: float = field(default=0.01, metadata=spec("rad", 0.0, 0.2, "corners of the validated approach and lift paths are blended by at most this (0: rest at every state)"))
+    carry_margin: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)"))
+    place_clearance: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "the carried object's lowest point above the bin's rim at release"))
+    max_extra_lift: float = field(default=0.15, metadata=spec("m", 0.0, 0.5, "when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer"))
+    release_rise: float = field(default=0.08, metadata=spec("m", 0.0, 0.5, "after the release the hand rises straight up this far before it turns home"))
+    place_yaws: int = field(default=8, metadata=spec("", 1, 90, "hand turns about the vertical tried over the bin (per half turn)"))
+    match_distance: float = field(default=0.05, metadata=spec("m", 0.001, 1.0, "a newly perceived object within this (horizontally) of an earlier one is the same object"))
+    change_threshold: float = field(default=0.015, metadata=spec("m", 0.001, 0.5, "a depth change above this is a change of the scene"))
+    change_min_pixels: int = field(default=150, metadata=spec("px", 1, None, "a connected change this large (outside the placed object) means the scene changed: perceive again"))
+    reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
+    blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
+
+
+# --------------------------------------------------------------------------- helpers
 def robot_info(world: World) -> dict:
     """session.json's "robot" entry."""
-    spec = world.arm.spec
-    return {"name": spec.name, "urdf": str(spec.urdf), "arm_joints": list(spec.arm_joints),
-            "T_world_base": world.arm.T_world_base.tolist(), "home": spec.home.tolist(),
-            "tcp_offset": spec.tcp_offset.tolist()}
+    spec_ = world.arm.spec
+    return {"name": spec_.name, "urdf": str(spec_.urdf), "arm_joints": list(spec_.arm_joints),
+            "T_world_base": world.arm.T_world_base.tolist(), "home": spec_.home.tolist(),
+            "tcp_offset": spec_.tcp_offset.tolist()}
+
+
+@dataclass
+class Track:
+    """A physical object as the runner knows it across perceptions."""
+
+    id: int
+    xy: np.ndarray
+    attempts: int = 0
+    placed: bool = False
+    gone: bool = False
+    object_id: str | None = None  # its current perception (twin body name), if registered
+    target: bool = True
+    history: list = field(default_factory=list)
+
+
+def _stats(values) -> dict:
+    v = np.asarray([x for x in values if x is not None], float)
+    if not len(v):
+        return {"mean": None, "std": None, "median": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)), "n": int(len(v))}
+
+
+class _TruthJudge:
+    """The world's truth, for evaluation only: which true objects lie in the bin, and which true
+    object a perceived one is."""
+
+    def __init__(self, world: World):
+        self.world = world
+        self._local = {}
+
+    def _centroid(self, name: str) -> np.ndarray:
+        if name not in self._local:
+            self._local[name] = np.asarray(self.world.objects[name].model.true_mesh().centroid, float)
+        T = self.world.object_pose(name)
+        return T[:3, :3] @ self._local[name] + T[:3, 3]
+
+    def in_bin(self) -> set[str]:
+        return {n for n in self.world.objects if self.world.scene.inside_bin(self._centroid(n))}
+
+    def nearest(self, point) -> tuple[str | None, float]:
+        best, dist = None, np.inf
+        for n in self.world.objects:
+            d = float(np.linalg.norm(self._centroid(n)[:2] - np.asarray(point)[:2]))
+            if d < dist:
+                best, dist = n, d
+        return best, dist
+
+
+# --------------------------------------------------------------------------- the runner
+class Runner:
+    """State of one run (see the module notes); :func:`run_session` drives it."""
+
+    def __init__(self, config, world: World, twin: Twin, rec: SessionWriter, rng: np.random.Generator,
+                 prompt: str, progress: Callable[[str], None]):
+        self.config, self.world, self.twin, self.rec, self.rng = config, world, twin, rec, rng
+        self.prompt, self.progress = prompt, progress
+        self.rc: RunConfig = config.run
+        self.exec_cfg: ExecutionConfig = config.execution
+        self.tracks: list[Track] = []
+        self.perceived: dict[str, PerceivedObject] = {}
+        self.object_frame: dict[str, str] = {}
+        self.n_objects = 0
+        self.n_frames = 0
+        self.sequence = 0
+        self.frame = None
+        self.tried: set[int] = set()  # tracks attempted since the last perception
+        self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
+        self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
+        self.frame_cost_ms: dict[str, dict] = {}  # per object id: its share of perception and bodies
+        self.attempt_rows: list[dict] = []
+        self.stage_ms: dict[str, list[float]] = {}
+        self.compute_s = 0.0
+        self.motion_s = 0.0
+        self.judge = _TruthJudge(world)
+        t = time.perf_counter()
+        vcfg = config.grasping.validation
+        if not vcfg.physics_stop_after:  # a pick needs grasp_options valid grasps, not all of them
+            vcfg = dataclasses.replace(vcfg, physics_stop_after=self.rc.grasp_options)
+        self.validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, vcfg,
+                                        GripperModel.for_robot(twin.arm.spec.name))
+        self.planner = MotionPlanner(twin, config.planning, config.collision)
+        self.setup_s = time.perf_counter() - t
+
+    # ---- stages
+    def _stage(self, name: str, ms: float) -> None:
+        self.stage_ms.setdefault(name, []).append(float(ms))
+
+    def capture(self) -> str:
+        fid = frame_id(self.n_frames)
+        self.n_frames += 1
+        frame, render = self.world.capture(self.rng, fid)
+        self.rec.write_frame(fid, frame.rgb, frame.depth, frame.K, frame.T_world_camera)
+        self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
+        self.rec.event("camera", "frame", frame=fid)
+        self.frame, self.render, self.fid = frame, render, fid
+        return fid
+
+    def perceive_all(self) -> None:
+        """Perceive the current frame; rebuild the twin's bodies and match the tracks."""
+        previous = {name: self.bodies[name] for name in self.twin.names}
+        for name in list(self.twin.names):
+            self.twin.remove_body(name)
+        for tr in self.tracks:
+            tr.object_id = None
+        t0 = time.perf_counter()
+        result = perceive(self.frame, self.config, "", seed=int(self.rng.integers(2**31)),
+                          truth=self.render.body,
+                          exclude_ids=set(self.world.static_ids.values()) | {self.world.arm.body})
+        perception_ms = 1000 * (time.perf_counter() - t0)
+        dets = [p.detection for p in result.objects]
+        targets = set(range(len(dets)))
+        if self.prompt.strip():
+            try:
+                chosen, msg = select(dets, self.prompt)
+                ids = {id(d) for d in chosen}
+                targets = {i for i, d in enumerate(dets) if id(d) in ids}
+            except (ValueError, KeyError, AttributeError) as e:
+                msg = f"prompt selection failed ({e}); every object is a target"
+            self.rec.event("segmentation", "prompt", frame=self.fid, prompt=self.prompt, message=msg,
+                           targets=len(targets))
+        self.progress(f"frame {self.fid}: {len(result.objects)} objects perceived in {perception_ms:.0f} ms "
+                      f"({result.message})")
+        self._stage("perception", perception_ms)
+        body_ms = 0.0
+        ids = []
+        for i, p in enumerate(result.objects):
+            oid = object_id(self.n_objects)
+            self.n_objects += 1
+            ids.append(oid)
+            self.perceived[oid] = p
+            self.object_frame[oid] = self.fid
+            if p.ok:
+                t = time.perf_counter()
+                bounds = np.asarray(p.registered.mesh.bounds)
+                same = next((o for o, (b, ob) in previous.items()
+                             if np.abs(ob - bounds).max() <= self.rc.reuse_tolerance), None)
+                try:
+                    if same is not None:  # seen before where it was: its body serves (no decomposition)
+                        body = previous.pop(same)[0]
+                        self.body_from[oid] = same
+                    else:
+                        body = make_body(p.registered.mesh, self.rec.object_dir(oid) / "body", oid,
+                                         self.config.bodies)
+                    self.twin.add_body(oid, body)
+                    self.bodies[oid] = (body, bounds)
+                except (BodyError, ValueError) as e:
+                    p.reason = f"twin body failed: {e}"
+                    self.rec.event("twin", "body_failed", object=oid, reason=str(e))
+                body_ms += 1000 * (time.perf_counter() - t)
+        self._stage("twin", body_ms)
+        for oid in ids:  # each object's share of its frame
+            self.frame_cost_ms[oid] = {"perception": perception_ms / max(len(ids), 1),
+                                       "twin": body_ms / max(len(ids), 1)}
+        self.compute_s += (perception_ms + body_ms) / 1000
+        tracks = self._match(ids, targets)
+        for oid in ids:
+            p = self.perceived[oid]
+            record_perceived(self.rec, oid, self.fid, p, track=tracks[oid], target=self.tracks[tracks[oid]].target,
+                             body_from=self.body_from.get(oid))
+            self.rec.event("perception", "object", object=oid, frame=self.fid, ok=p.ok, reason=p.reason,
+                           label=p.detection.label, track=tracks[oid])
+        self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids})
+
+    def _position(self, oid: str) -> np.ndarray:
+        p = self.perceived[oid]
+        if p.registered is not None:
+            return np.asarray(p.registered.mesh.bounds.mean(0), float)
+        pts = self.frame.points_world(p.detection.mask)
+        return pts.mean(0) if len(pts) else np.full(3, np.nan)
+
+    def _match(self, ids: list[str], targets: set[int]) -> dict[str, int]:
+        """Match perceived objects to tracks by horizontal position; unmatched ones are new.
+        Returns object id -> track id."""
+        out = {}
+        open_tracks = [t for t in self.tracks if not (t.placed or t.gone)]
+        taken = set()
+        seen = set()
+        for i, oid in enumerate(ids):
+            xy = self._position(oid)[:2]
+            best, dist = None, self.rc.match_distance
+            for t in open_tracks:
+                if t.id in taken or not np.all(np.isfinite(xy)):
+                    continue
+                d = float(np.linalg.norm(t.xy - xy))
+                if d <= dist:
+                    best, dist = t, d
+            if best is None:
+                best = Track(len(self.tracks), xy)
+                self.tracks.append(best)
+            taken.add(best.id)
+            best.xy = xy
+            best.target = i in targets
+            best.object_id = oid if self.perceived[oid].ok and oid in self.twin else None
+            best.history.append(oid)
+            seen.add(best.id)
+            out[oid] = best.id
+        for t in open_tracks:
+            if t.id not in seen:
+                t.gone = True
+                self.rec.event("twin", "track_gone", track=t.id)
+        return out
+
+    def _blocked(self, oid: str) -> bool:
+        b = self.perceived[oid].registered.mesh.bounds
+        for other in self.twin.names:
+            if other == oid:
+                continue
+            ob = self.perceived[other].registered.mesh.bounds
+            overlap = np.all(np.minimum(b[1, :2], ob[1, :2]) > np.maximum(b[0, :2], ob[0, :2]))
+            if overlap and ob[0, 2] >= b[1, 2] - self.rc.blocked_overlap:
+                return True
+        return False
+
+    def candidates(self) -> list[Track]:
+        limit = self.rc.max_attempts_per_object
+        out = [t for t in self.tracks if t.target and not (t.placed or t.gone) and t.attempts < limit
+               and t.id not in self.tried]
+        base = self.world.arm.T_world_base[:2, 3]
+
+        def key(t: Track):
+            if t.object_id is None:
+                return (True, True, 0.0)
+            # free-standing objects first: grasps meet fewer neighbours, and taking them frees space
+            return (False, self._blocked(t.object_id), -round(self._clearance(t.object_id), 2))
+        return sorted(out, key=key)
+
+    def _clearance(self, oid: str) -> float:
+        """Horizontal gap (m) between this body's bounding box and the nearest other body's."""
+        b = self.bodies[oid][1]
+        gaps = [float(np.max(np.maximum(ob[0, :2] - b[1, :2], b[0, :2] - ob[1, :2])))
+                for other, (_, ob) in self.bodies.items() if other != oid and other in self.twin]
+        return min(gaps, default=1.0)
+
+    # ---- one attempt
+    def attempt(self, track: Track) -> AttemptResult:
+        oid = track.object_id
+        track.attempts += 1
+        before = self.judge.in_bin()
+        truth_name, truth_dist = self.judge.nearest(track.xy)
+        seq = self.sequence
+        self.rec.event("pick", "attempt", object=oid, track=track.id, attempt=track.attempts, sequence=seq)
+        name, sampler_fn, scfg = (self.config.grasping.sampler, SAMPLERS[self.config.grasping.sampler],
+                                  getattr(self.config.grasping, self.config.grasping.sampler))
+        mesh = self.perceived[oid].registered.mesh
+        try:
+            res = attempt(self.world, self.twin, oid, planner=self.planner, validator=self.validator,
+                          sampler=sampler_fn, sampler_config=scfg, mesh_world=mesh, run_config=self.rc,
+                          execution_config=self.exec_cfg, rng=self.rng, progress=self.progress)
+        except KeyboardInterrupt:
+            raise
+        except Exception as e:  # a bug or an unforeseen input must not end the run: record it
+            res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
+        for k, v in res.timings_ms.items():
+            self._stage(k, v)
+        if res.steps:  # the robot moved: look at the scene (the twin is updated by observe())
+            self.capture()
+            res.bin_change_px = self._bin_change()
+            if res.dropped_in_transfer and res.bin_change_px >= self.rc.change_min_pixels:
+                res.placed = True
+                res.notes.append(f"lost the grip at the end of the transfer; the new frame shows it arrived in the "
+                                 f"bin ({res.bin_change_px} px changed there)")
+                res.reason = ""
+        share = self.frame_cost_ms.get(oid, {})
+        compute_ms = res.compute_ms + share.get("perception", 0.0)
+        self.compute_s += res.compute_ms / 1000
+        self.motion_s += res.motion_s
+        after = self.judge.in_bin()
+        new_in_bin = sorted(after - before)
+        truth_placed = truth_name in new_in_bin
+        res.timings_ms = {**share, **res.timings_ms}
+        self._record_attempt(oid, track, res, seq, truth_name, truth_dist, new_in_bin, truth_placed)
+        row = {"object": oid, "track": track.id, "attempt": track.attempts, "sequence": seq if res.steps else None,
+               "picked": res.picked, "placed": res.placed, "reason": res.reason, "truth_object": truth_name,
+               "truth_placed": truth_placed, "new_in_bin": new_in_bin, "agree": res.placed == truth_placed,
+               "compute_ms": compute_ms, "twin_ms": share.get("twin", 0.0), "motion_s": res.motion_s,
+               "timings_ms": dict(res.timings_ms),
+               "executed": bool(res.steps), "collisions": list(res.collisions),
+               "success": res.placed and not res.collisions}
+        self.attempt_rows.append(row)
+        if res.steps:
+            self.sequence += 1
+        if res.placed:
+            track.placed = True
+        verdict = "placed" if res.placed else f"failed: {res.reason}"
+        self.progress(f"{oid} (object {track.id}, attempt {track.attempts}): {verdict}; truth: "
+                      f"{'in the bin' if truth_placed else 'not in the bin'}; compute {compute_ms:.0f} ms, "
+                      f"motion {res.motion_s:.1f} s")
+        return res
+
+    def _record_attempt(self, oid, track, res: AttemptResult, seq, truth_name, truth_dist, new_in_bin,
+                        truth_placed) -> None:
+        rec = self.rec
+        g = res.grasp
+        rec.write_object_json(oid, "grasp.json", {
+            "grasp": None if g is None else {**g.record(), "q_pregrasp": g.q_pregrasp, "q_grasp": g.q_grasp,
+                                             "q_lift": g.q_lift},
+            "sampler": self.config.grasping.sampler, "n_candidates": res.n_candidates,
+            "n_valid": sum(r.valid for r in res.grasp_results),
+            "candidates": [r.record() for r in res.grasp_results],
+            "timings_ms": {k: res.timings_ms.get(k, 0.0) for k in ("sampling", "validation")}})
+        if res.steps:
+            rec.write_object_json(oid, "trajectory.json", {
+                "sequence": seq, "robot": self.world.arm.spec.name,
+                "joint_names": list(self.world.arm.spec.arm_joints),
+                "q_start": res.q_start, "gripper_start": res.gripper_start,
+                "steps": steps_to_record(res.steps, res.outcomes), "planned": res.planned,
+                "motion_s": res.motion_s})
+        rec.write_object_json(oid, "outcome.json", {
+            "picked": res.picked, "placed": res.placed, "reason": res.reason, "track": track.id,
+            "attempt": track.attempts, "sequence": seq if res.steps else None, "collisions": res.collisions,
+            "notes": res.notes, "motion_s": res.motion_s, "timings_ms": res.timings_ms,
+            "bin_change_px": res.bin_change_px,
+            "truth": {"object": truth_name, "distance_m": truth_dist, "in_bin": truth_placed,
+                      "new_in_bin": new_in_bin, "agree": res.placed == truth_placed}})
+        rec.event("pick", "outcome", object=oid, track=track.id, picked=res.picked, placed=res.placed,
+                  reason=res.reason, truth_in_bin=truth_placed)
+
+    def _bin_change(self) -> int:
+        """Largest connected depth change inside the bin's inner volume (what the camera sees of
+        it) between the frame before the attempt and the current one, px."""
+        before = self.reference[0]
+        sc = self.world.scene
+        inner = sc.bin_inner_extents
+        box = np.array([[-inner[0] / 2, -inner[1] / 2, 0.005], [inner[0] / 2, inner[1] / 2, inner[2] + 0.05]])
+        change = changed_region(before.depth, self.frame.depth, self.frame.K, self.frame.T_world_camera, box,
+                                threshold=self.rc.change_threshold, T_box_world=np.linalg.inv(sc.T_world_bin))
+        return change.largest_blob
+
+    def observe(self, track: Track, res: AttemptResult) -> None:
+        """After the robot moved (the new frame is taken): perceive again unless only the placed
+        object left."""
+        prev_frame, masks = self.reference
+        if res.placed:
+            change = changed_region(prev_frame.depth, self.frame.depth, self.frame.K, self.frame.T_world_camera,
+                                    workspace_bounds(self.config) + np.array([[0, 0, 0.01], [0, 0, 0]]),
+                                    threshold=self.rc.change_threshold, ignore=masks.get(track.object_id))
+            self.rec.event("twin", "change", frame=self.fid, pixels=change.n_pixels, largest=change.largest_blob)
+            if change.largest_blob < self.rc.change_min_pixels:
+                self.twin.remove_body(track.object_id)
+                self.rec.event("twin", "removed", object=track.object_id, frame=self.fid)
+                self.reference = (self.frame, masks)
+                track.object_id = None
+                return
+            self.progress(f"frame {self.fid}: the scene changed beyond the placed object "
+                          f"({change.largest_blob} px): perceiving again")
+        self.perceive_all()
+
+    # ---- the summary
+    def summary(self, status: str) -> dict:
+        rows = self.attempt_rows
+        n_table = len(self.world.objects)
+        in_bin = self.judge.in_bin()
+        success = sum(r["success"] for r in rows)
+        claimed = sum(r["placed"] for r in rows)
+        truth = sum(r["truth_placed"] for r in rows)
+        disagreements = [{k: r[k] for k in ("object", "track", "attempt", "placed", "truth_placed", "reason",
+                                            "truth_object", "new_in_bin")} for r in rows if not r["agree"]]
+        return {
+            "status": status, "attempts": len(rows), "successes": success,
+            "success_rate": success / len(rows) if rows else None, "claimed_placed": claimed,
+            "truth_successes": truth, "collisions": sum(bool(r["collisions"]) for r in rows),
+            "objects_on_table": n_table, "objects_in_bin": sorted(in_bin),
+            "percent_cleared": 100.0 * len(in_bin) / n_table if n_table else None,
+            "disagreements": disagreements, "agreement": (len(rows) - len(disagreements)) / len(rows) if rows else None,
+            "makespan_s": self.compute_s + self.motion_s, "compute_s": self.compute_s, "motion_s": self.motion_s,
+            "compute_per_object_s": _stats([r["compute_ms"] / 1000 for r in rows]),
+            "twin_per_object_s": _stats([r["twin_ms"] / 1000 for r in rows]),
+            "frames": self.n_frames, "objects_perceived": self.n_objects,
+            "tracks": [{"track": t.id, "attempts": t.attempts, "placed": t.placed, "gone": t.gone,
+                        "objects": t.history} for t in self.tracks],
+            "failures": [{k: r[k] for k in ("object", "track", "attempt", "reason")} for r in rows if not r["success"]],
+            "stages_ms": {k: _stats(v) for k, v in self.stage_ms.items()},
+            "setup_s": self.setup_s,
+        }
+
+    def _retry_left(self) -> bool:
+        limit = self.rc.max_attempts_per_object
+        return any(t.target and not (t.placed or t.gone) and t.attempts < limit for t in self.tracks)
+
+    def run(self) -> None:
+        rc = self.rc
+        self.capture()
+        self.perceive_all()
+        n_table = len(self.world.objects)
+        max_attempts = rc.max_attempts or rc.max_attempts_per_object * max(n_table, len(self.tracks), 1)
+        max_frames = rc.max_frames or 2 * max_attempts + 2
+        while len(self.attempt_rows) < max_attempts and self.n_frames < max_frames:
+            cands = self.candidates()
+            ready = [t for t in cands if t.object_id is not None]
+            if not cands:
+                if self.tried and self._retry_left():  # all failed here without moving: look again
+                    self.tried.clear()
+                    self.capture()
+                    self.perceive_all()
+                    continue
+                self.rec.event("pick", "end", reason="no target left to try")
+                break
+            if not ready:  # targets seen but not registered: look again (new sensor noise)
+                for t in cands:
+                    t.attempts += 1
+                    self.rec.event("pick", "not_registered", track=t.id, attempt=t.attempts,
+                                   reason=self.perceived[t.history[-1]].reason)
+                self.capture()
+                self.perceive_all()
+                continue
+            track = ready[0]
+            self.tried.add(track.id)
+            res = self.attempt(track)
+            self.rec.write_summary(self.summary("running"))
+            if res.steps:  # the scene changed: what failed before may work now
+                self.tried.clear()
+                self.observe(track, res)
+        else:
+            self.rec.event("pick", "end", reason="attempt or frame limit reached",
+                           attempts=len(self.attempt_rows), frames=self.n_frames)
 
 
 def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gui: bool = False,
-                progress: Callable[[str], None] = lambda msg: None) -> Path:
-    """Build the world, capture frame 000 and write a complete record into ``out``.
+                prompt: str | None = None, progress: Callable[[str], None] = lambda msg: None) -> Path:
+    """Build the world, place the objects and run the pick-and-place loop, recording everything
+    into ``out`` (a new session folder); returns ``out``.
 
-    An exception or Ctrl-C leaves the record readable and marked "aborted".
+    An exception or Ctrl-C leaves the record readable and marked "aborted" (summary.json written
+    with what was done).
     """
     rng = np.random.default_rng(seed)
     out = Path(out)
     # load the object set before creating the record, so a bad --objects leaves nothing behind
     models = load_object_set(objects) if objects is not None else None
-    with World(config, gui=gui) as world:
+    prompt = config.run.prompt if prompt is None else prompt
+    with World(config, gui=gui) as world, Twin(config) as twin:
         with SessionWriter(out, seed=seed, config=config.to_dict(), robot=robot_info(world),
                            camera=world.camera.info()) as rec:
             if models is None:
                 models = builtin_object_set(out / "assets")
                 progress(f"built-in object set written to {out / 'assets'} ({len(models)} shapes)")
             rec.event("world", "start", n_objects=config.objects.n_objects,
-                      objects=str(objects) if objects else "builtin")
+                      objects=str(objects) if objects else "builtin", prompt=prompt)
             progress(f"placing {config.objects.n_objects} objects from {len(models)} models")
             names = world.place_objects(models, config.objects.n_objects, rng, progress=progress)
             rec.event("world", "placed", names=names)
-            fid = frame_id(0)
-            frame, _ = world.capture(rng, fid)
-            rec.write_frame(fid, frame.rgb, frame.depth, frame.K, frame.T_world_camera)
-            rec.write_truth(world.truth(relative_to=out))
-            rec.event("camera", "frame", frame=fid)
-            progress(f"captured frame {fid} ({frame.shape[1]}x{frame.shape[0]})")
-            world.record_poses("final")
-            rec.write_truth(world.truth(relative_to=out))
-            rec.event("world", "end")
-    progress(f"record complete: {out}")
+            runner = Runner(config, world, twin, rec, rng, prompt, progress)
+            status = "aborted"
+            try:
+                runner.run()
+                status = "complete"
+            finally:
+                world.record_poses("final")
+                rec.write_truth(world.truth(relative_to=out))
+                summary = runner.summary(status)
+                rec.write_summary(summary)
+                rec.event("world", "end", status=status)
+    s = summary
+    progress(f"record complete: {out} — {s['successes']} of {s['attempts']} attempts succeeded "
+             f"(truth: {s['truth_successes']}; {s['percent_cleared']:.0f} % of the objects in the bin), "
+             f"makespan {s['makespan_s']:.1f} s")
     return out

@@ -86,14 +86,14 @@ def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int 
             out.timings_ms[stage] = 1000 * (time.perf_counter() - t)
 
     try:
-        dname, dparams = _backend(config.depth)
-        refined = timed("depth", DEPTH[dname], frame, detection.mask, dparams)
+        # the whole depth section: a backend takes its own subsection and the shared alignment
+        refined = timed("depth", DEPTH[config.depth.backend], frame, detection.mask, config.depth)
         # the object's refined depth inside its mask, the sensor's outside: generation tests its
         # candidates against the free space the camera saw around the object too
         depth = np.where(detection.mask, refined, frame.depth).astype(np.float32)
         points, _ = Frame(frame.rgb, refined, frame.K, frame.T_world_camera).points_world(detection.mask)
         obs = Observation(points=points, T_world_camera=frame.T_world_camera, K=frame.K, mask=detection.mask,
-                          depth=depth, table_height=config.world.table_height, table_plane=table_plane)
+                          depth=depth, table_height=config.world.table_height, table_plane=table_plane, rgb=frame.rgb)
         gname, gparams = _backend(config.generation)
         out.generated = timed("generation", GENERATORS[gname], obs, gparams)
         rname, rparams = _backend(config.registration)
@@ -107,14 +107,15 @@ def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int 
     return out
 
 
-def record_perceived(rec, object_id: str, frame_id: str, p: PerceivedObject) -> None:
-    """Write perception.json, mask.png and (when registered) mesh_world.obj for one object."""
+def record_perceived(rec, object_id: str, frame_id: str, p: PerceivedObject, **extra) -> None:
+    """Write perception.json, mask.png and (when registered) mesh_world.obj for one object;
+    ``extra`` keys (e.g. the runner's ``track``) join perception.json."""
     d = p.detection
     data = {"frame": frame_id, "label": d.label, "score": float(d.score), "timings_ms": p.timings_ms,
             "detection": d.to_dict(), "oracle": d.source == "oracle",
             "generation": None if p.generated is None else {"method": p.generated.method, "frame": p.generated.frame},
             "registration": None if p.registered is None else p.registered.to_dict(),
-            "ok": p.ok, "reason": p.reason}
+            "ok": p.ok, "reason": p.reason, **extra}
     rec.write_mask(object_id, d.mask)
     if p.registered is not None:
         path = rec.object_dir(object_id) / "mesh_world.obj"

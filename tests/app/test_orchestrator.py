@@ -44,15 +44,39 @@ def check_complete(session: Path, n: int):
     assert rec.meta["config"]["objects"]["n_objects"] == n
     truth = rec.truth()
     assert len(truth["objects"]) == n
+    frames = rec.frame_ids()
     for o in truth["objects"]:
-        assert set(o["poses"]) == {"000", "final"}
+        assert set(o["poses"]) == set(frames) | {"final"}
     assert [e["event"] for e in rec.events()][-1] == "end"
+    s = rec.summary()
+    for key in ("attempts", "successes", "success_rate", "percent_cleared", "makespan_s", "compute_s", "motion_s",
+                "stages_ms", "disagreements", "truth_successes"):
+        assert key in s, key
+    assert s["makespan_s"] == pytest.approx(s["compute_s"] + s["motion_s"])
+    # every attempt has its grasp and outcome; executed ones their steps; claims are checked against the truth
+    attempted = [o for o in rec.object_ids() if rec.object_json(o, "outcome.json")]
+    assert len(attempted) == s["attempts"]
+    in_bin = 0
+    for oid in attempted:
+        out = rec.object_json(oid, "outcome.json")
+        assert rec.object_json(oid, "grasp.json") is not None
+        assert out["truth"]["agree"] == (out["placed"] == out["truth"]["in_bin"])
+        if out["sequence"] is not None:
+            traj = rec.object_json(oid, "trajectory.json")
+            assert traj["sequence"] == out["sequence"] and traj["steps"][0]["kind"] == "arm"
+        in_bin += out["truth"]["in_bin"]
+    assert s["truth_successes"] == in_bin
+    assert len(s["disagreements"]) == sum(not rec.object_json(o, "outcome.json")["truth"]["agree"] for o in attempted)
+    return s
 
 
 def test_run_builtin_shapes(tmp_path):
+    """The whole loop on built-in shapes: objects end in the bin, and the runner's claims are the truth."""
     out = tmp_path / "s"
-    assert main(["run", "--n-objects", "4", "--seed", "3", "--out", str(out), "--quiet"]) == 0
-    check_complete(out, 4)
+    assert main(["run", "--n-objects", "3", "--seed", "7", "--out", str(out), "--quiet"]) == 0
+    s = check_complete(out, 3)
+    assert s["truth_successes"] >= 2 and s["claimed_placed"] == s["truth_successes"], s["failures"]
+    assert not s["disagreements"]
     truth = json.loads((out / "truth.json").read_text())
     for o in truth["objects"]:
         assert not Path(o["urdf"]).is_absolute() and (out / o["urdf"]).exists()  # written into the session
@@ -81,6 +105,39 @@ def test_interrupted_run_is_marked_aborted(tmp_path, monkeypatch):
     assert [e["event"] for e in rec.events()][:2] == ["start", "placed"]
 
 
+def test_ctrl_c_mid_pick_leaves_a_readable_aborted_record(tmp_path, monkeypatch):
+    import app.orchestrator as orch
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(orch, "attempt", interrupted)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "2", "--seed", "1", "--out", str(out), "--quiet"]) == 130
+    rec = SessionReader(out)
+    assert rec.meta["status"] == "aborted" and rec.summary()["status"] == "aborted"
+    assert rec.frame_ids() == ["000"] and len(rec.object_ids()) >= 1  # what was perceived is kept
+    assert all("final" in o["poses"] for o in rec.truth()["objects"])
+
+
+def test_a_failing_stage_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
+    """A stage raising (a bug, a bad mesh) fails that attempt with its reason; the run ends normally
+    after the configured retries."""
+    import grasping.samplers as samplers
+
+    def broken(*a, **k):
+        raise RuntimeError("sampler exploded")
+    monkeypatch.setitem(samplers.SAMPLERS, "antipodal", broken)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "2", "--out", str(out), "--quiet",
+                 "--set", "run.max_attempts_per_object=2"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert rec.meta["status"] == "complete" and s["attempts"] == 2 and s["successes"] == 0
+    assert all("sampler exploded" in f["reason"] for f in s["failures"])
+    assert len(rec.frame_ids()) == 2  # looked again before the retry
+    assert {t["attempts"] for t in s["tracks"]} == {2}
+
+
 def test_bad_input_is_one_clear_error(tmp_path, capsys):
     assert main(["run", "--objects", str(tmp_path / "none"), "--out", str(tmp_path / "s")]) == 2
     assert "not a folder" in capsys.readouterr().err
@@ -94,6 +151,6 @@ def test_bad_input_is_one_clear_error(tmp_path, capsys):
 
 
 def test_help_everywhere():
-    for args in (["--help"], ["run", "--help"]):
+    for args in (["--help"], ["run", "--help"], ["bench", "pick", "--help"]):
         r = subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True)
         assert r.returncode == 0 and "usage: twinpick" in r.stdout

@@ -1,0 +1,151 @@
+"""``twinpick bench pick``: the paper's Table III — pick-and-place of sequential objects.
+
+``rounds`` runs of the task runner (:func:`app.orchestrator.run_session`), each with ``n_objects``
+objects of the set placed at random (round ``r`` seeded ``seed * 1000 + r``), each a full session
+record under ``OUT/sessions/round_<r>/``. Per round and over all rounds:
+
+- **in bin** — objects truly inside the bin at the end / objects on the table (the target figure;
+  VGN's "percent cleared");
+- **success rate** — attempts that truly placed their object without a collision / attempts
+  (grasped, lifted, placed in the bin, no drop, no collision: Table III's criterion);
+- **claimed = truth** — attempts whose runner judgement (what the robot observed) matches the
+  world's truth; every disagreement is listed;
+- **makespan per 10 objects** — the round's compute plus executed motion time (simulated, at the
+  robot's limits), scaled to 10 objects;
+- **compute per object** — median over attempts of perception (its share of the frame) + grasp
+  sampling and validation + planning; the twin bodies (convex decomposition) apart.
+
+Ablations are rows of separate invocations through ``--set`` (e.g. ``generation.backend=hull``,
+``grasping.sampler=centroid``); ``OUT/pick.json`` holds the row, its label and every round.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from app.orchestrator import run_session
+from app.record import SessionReader, write_json_atomic
+
+
+def _median(values) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def run(config, objects: Path | None, *, rounds: int, n_objects: int, seed: int, out: Path, label: str = "",
+        progress: Callable[[str], None] = lambda m: None) -> dict:
+    """Run the benchmark; returns and writes ``out/pick.json``."""
+    if not (isinstance(rounds, int) and rounds >= 1):
+        raise ValueError(f"--rounds {rounds!r}: expected a positive integer")
+    if not (isinstance(n_objects, int) and n_objects >= 1):
+        raise ValueError(f"--n-objects {n_objects!r}: expected a positive integer")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = config.replace({"objects.n_objects": n_objects})
+    t0 = time.perf_counter()
+    per_round, attempts = [], []
+    for r in range(rounds):
+        folder = out / "sessions" / f"round_{r:02d}"
+        progress(f"round {r + 1}/{rounds}: {n_objects} objects -> {folder}")
+        run_session(config, folder, seed=seed * 1000 + r, objects=objects,
+                    progress=lambda m, r=r: progress(f"  [{r + 1}] {m}"))
+        s = SessionReader(folder).summary()
+        rows = _attempt_rows(folder)
+        attempts += rows
+        per_round.append({"round": r, "session": str(folder), "objects": s["objects_on_table"],
+                          "in_bin": len(s["objects_in_bin"]), "attempts": s["attempts"],
+                          "claimed": s["successes"], "truth": s["truth_successes"],
+                          "disagreements": s["disagreements"], "makespan_s": s["makespan_s"],
+                          "compute_s": s["compute_s"], "motion_s": s["motion_s"],
+                          "failures": s["failures"]})
+        progress(f"round {r + 1}: {len(s['objects_in_bin'])} of {s['objects_on_table']} in the bin, "
+                 f"{s['truth_successes']} of {s['attempts']} attempts placed, makespan {s['makespan_s']:.1f} s")
+    result = {"label": label or "defaults", "rounds": per_round, "summary": summarise(per_round, attempts),
+              "attempts": attempts, "n_objects": n_objects, "seed": seed, "config": config.to_dict(),
+              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                          "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
+              "seconds": time.perf_counter() - t0}
+    write_json_atomic(out / "pick.json", result)
+    return result
+
+
+def _attempt_rows(folder: Path) -> list[dict]:
+    """Per attempt: outcome.json with its timings, from a session record."""
+    reader = SessionReader(folder)
+    rows = []
+    for oid in reader.object_ids():
+        o = reader.object_json(oid, "outcome.json")
+        if o is None:
+            continue
+        t = o.get("timings_ms", {})
+        rows.append({"session": str(folder), "object": oid, "placed": o["placed"], "picked": o["picked"],
+                     "collided": bool(o.get("collisions")),
+                     "truth_placed": o["truth"]["in_bin"], "truth_object": o["truth"]["object"],
+                     "reason": o["reason"], "timings_ms": t,
+                     "compute_ms": sum(t.get(k, 0.0) for k in ("perception", "sampling", "validation", "planning")),
+                     "twin_ms": t.get("twin", 0.0), "motion_s": o.get("motion_s", 0.0)})
+    return rows
+
+
+def summarise(per_round: list[dict], attempts: list[dict]) -> dict:
+    objects = sum(r["objects"] for r in per_round)
+    in_bin = sum(r["in_bin"] for r in per_round)
+    n_att = len(attempts)
+    truth = sum(a["truth_placed"] and a["placed"] and not a["collided"] for a in attempts)
+    agree = sum(a["placed"] == a["truth_placed"] for a in attempts)
+    makespan_10 = [10 * r["makespan_s"] / r["objects"] for r in per_round if r["objects"]]
+    reasons: dict[str, int] = {}
+    for a in attempts:
+        if not a["placed"] or a["collided"]:
+            key = a["reason"].split(" among")[0].split(" (")[0].split(":")[0][:60]
+            reasons[key] = reasons.get(key, 0) + 1
+    return {"objects": objects, "in_bin": in_bin, "percent_in_bin": 100.0 * in_bin / objects if objects else None,
+            "attempts": n_att, "success_rate": truth / n_att if n_att else None,
+            "claimed": sum(a["placed"] for a in attempts), "truth_placed": sum(a["truth_placed"] for a in attempts),
+            "collisions": sum(a["collided"] for a in attempts),
+            "agreement": agree / n_att if n_att else None, "disagreements": n_att - agree,
+            "makespan_per_10_s": {"mean": float(np.mean(makespan_10)) if makespan_10 else None,
+                                  "std": float(np.std(makespan_10)) if makespan_10 else None},
+            "compute_per_object_s": _median([a["compute_ms"] / 1000 for a in attempts]),
+            "twin_per_object_s": _median([a["twin_ms"] / 1000 for a in attempts]),
+            "motion_per_object_s": _median([a["motion_s"] for a in attempts]),
+            "stage_median_ms": {k: _median([a["timings_ms"].get(k) for a in attempts])
+                                for k in ("perception", "twin", "sampling", "validation", "planning")},
+            "failure_reasons": reasons}
+
+
+def format_table(result: dict) -> str:
+    s = result["summary"]
+
+    def f(x, fmt):
+        return "—" if x is None else format(x, fmt)
+
+    lines = [f"Pick and place (Table III) — {len(result['rounds'])} rounds x {result['n_objects']} objects",
+             f"{'':24s}{'in bin':>9s}{'success':>9s}{'claimed=truth':>15s}{'makespan/10':>13s}"
+             f"{'compute/obj':>13s}{'twin/obj':>10s}{'motion/obj':>12s}",
+             f"{result['label'][:24]:24s}{f(s['percent_in_bin'], '.1f') + ' %':>9s}"
+             f"{f(None if s['success_rate'] is None else 100 * s['success_rate'], '.1f') + ' %':>9s}"
+             f"{f(None if s['agreement'] is None else 100 * s['agreement'], '.0f') + ' %':>15s}"
+             f"{f(s['makespan_per_10_s']['mean'], '.1f') + ' s':>13s}{f(s['compute_per_object_s'], '.2f') + ' s':>13s}"
+             f"{f(s['twin_per_object_s'], '.2f') + ' s':>10s}{f(s['motion_per_object_s'], '.1f') + ' s':>12s}"]
+    lines.append(f"{s['in_bin']} of {s['objects']} objects in the bin; {s['truth_placed']} of {s['attempts']} attempts "
+                 f"placed (runner claimed {s['claimed']}, {s['disagreements']} disagreements with the truth; "
+                 f"{s['collisions']} with a collision)")
+    st = s["stage_median_ms"]
+    lines.append("median per attempt: " + ", ".join(f"{k} {f(v, '.0f')} ms" for k, v in st.items()))
+    if s["failure_reasons"]:
+        lines.append("failures: " + "; ".join(f"{k} x{v}" for k, v in sorted(s["failure_reasons"].items(),
+                                                                              key=lambda kv: -kv[1])))
+    for r in result["rounds"]:
+        for d in r["disagreements"]:
+            lines.append(f"disagreement round {r['round']}: {d['object']} claimed {'placed' if d['placed'] else 'not placed'}"
+                         f", truth {'in' if d['truth_placed'] else 'not in'} the bin ({d['reason'] or 'no reason'})")
+    lines.append(f"targets: >= 95 % in the bin: {f(s['percent_in_bin'], '.1f')} %; claimed = truth: "
+                 f"{s['disagreements']} disagreements; median compute per object <= 2 s: "
+                 f"{f(s['compute_per_object_s'], '.2f')} s")
+    return "\n".join(lines)

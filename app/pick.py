@@ -1,0 +1,410 @@
+"""One pick-and-place attempt: grasps for a twin body, the motions planned against the twin, the
+steps executed in the world, and what the robot observed.
+
+Order of an attempt (:func:`attempt`):
+
+1. **grasps** — the configured sampler on the target's registered mesh, validated in the twin
+   (:class:`grasping.validation.GraspValidator`); the valid ones in score order.
+2. **to_pregrasp** — RRT-Connect from the arm's configuration to the first valid grasp's
+   pre-grasp configuration whose plan succeeds (at most ``grasp_options`` tried), against the
+   twin's bodies, the table and the bin (:class:`MotionPlanner`).
+3. **approach** — the validated straight approach (IK states pre-grasp -> grasp), timed at
+   ``approach_speed_scale`` of the robot's limits; **close** — the gripper with force until the
+   drive stops; **lift** — the validated straight lift.
+4. The robot observes its gripper (:func:`robot.execution.gripper_state`): not holding after the
+   close or the lift is a **miss** / **drop**: open, back along the approach, home.
+5. **transfer** — the target's twin mesh attached to the hand where the grasp holds it, a place
+   configuration over the bin (:func:`place_configuration`: the hand's orientation at the grasp
+   turned about the vertical so the carried footprint fits the bin best, the carried mesh's lowest
+   point ``place_clearance`` above the rim), planned with the object attached; the gripper's
+   state observed again on arrival (a drop during transfer); **open** (release); **rise** —
+   straight up ``release_rise`` clear of what lies in the bin; **home** — planned back with nothing
+   attached.
+
+Every executed step is kept (:class:`robot.steps.Step` with its outcome) for the record and for
+``replay --verify``. A planning failure before anything moved leaves the world untouched.
+The runner's **claim**: placed when the gripper still held the object over the bin and released
+it there (or, lost at the end of the transfer, the next frame shows it arrived in the bin: the
+orchestrator's call). Collisions — a contact of the robot, while moving between poses, with a
+body it does not hold — are recorded apart; a successful attempt is placed without one. The world's truth is judged elsewhere (the orchestrator) and never read here.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from grasping.validation import GraspResult, GraspValidator
+from perception.transforms import invert, transform_points
+from robot.collision import CollisionScene, RobotCollisionModel
+from robot.execution import ExecutionConfig, gripper_state
+from robot.motion import plan_motion
+from robot.planning import Trajectory, time_parameterize
+from robot.steps import Step, StepOutcome, execute_step
+
+#: Steps during which a robot contact with a body it does not hold counts as a collision.
+FREE_MOTION_STEPS = ("to_pregrasp", "transfer", "rise", "home")
+
+
+@dataclass
+class PlannedMotion:
+    """A planned motion: the trajectory or None, and what the planner said."""
+
+    trajectory: Trajectory | None
+    reason: str
+    seconds: float
+
+
+class MotionPlanner:
+    """RRT-Connect (:func:`robot.motion.plan_motion`) against the twin: a collision model of the
+    robot built once, scenes built per query from the twin's bodies (with the planning margin, and
+    exact for the dense re-check).
+
+    Parameters
+    ----------
+    twin : robot.twin.Twin (its robot spec and mount, static scene)
+    planning_config : app.config.PlanningConfig; collision_config : robot.collision.CollisionConfig
+    """
+
+    def __init__(self, twin, planning_config, collision_config):
+        self.config = planning_config
+        self.spec = twin.arm.spec
+        self.model = RobotCollisionModel(self.spec, twin.arm.T_world_base, CollisionScene(),
+                                         config=collision_config)
+
+    def scenes(self, twin, exclude=(), margin: float | None = None) -> tuple[CollisionScene, CollisionScene]:
+        """(planning scene grown by ``margin`` (default ``planning.collision_margin``), exact scene):
+        table, bin and every twin body but ``exclude``."""
+        margin = self.config.collision_margin if margin is None else margin
+        planning = CollisionScene.from_static_scene(twin.scene, margin=margin)
+        exact = CollisionScene.from_static_scene(twin.scene)
+        for name in twin.names:
+            if name in exclude:
+                continue
+            mesh, T = twin.collision_mesh(name), twin.body_pose(name)
+            planning.add_mesh(name, mesh, T)
+            exact.add_mesh(name, mesh, T)
+        return planning, exact
+
+    def plan(self, twin, start, goal, *, rng, exclude=(), drive: float | None = None,
+             attach: tuple[str, object, np.ndarray] | None = None, margin: float | None = None) -> PlannedMotion:
+        """Plan start -> goal (rad) among the twin's bodies but ``exclude``, the gripper held at
+        ``drive`` (default open), ``attach = (name, mesh in its body frame, T_tcp_object)`` carried,
+        the scene grown by ``margin`` (default ``planning.collision_margin``)."""
+        t0 = time.perf_counter()
+        model = self.model
+        planning, exact = self.scenes(twin, exclude, margin)
+        model.scene = planning
+        model.set_gripper(self.spec.gripper.open if drive is None else drive)
+        if attach is not None:
+            model.attach(*attach)
+        try:
+            res, traj = plan_motion(model, np.asarray(start, float), np.asarray(goal, float), self.config, rng=rng,
+                                    vel_limits=self.spec.max_velocity, acc_limits=self.spec.max_acceleration,
+                                    check_scene=exact)
+            reason = res.reason
+            for which, q in (("start", start), ("goal", goal)):  # name what an invalid end touches
+                if traj is None and f"{which} state is invalid" in reason:
+                    pairs = model.collisions(np.asarray(q, float))
+                    reason += f"; {which}: " + (", ".join(f"{a}-{b}" for a, b in pairs[:4]) or "outside the limits")
+        finally:
+            if attach is not None:
+                model.detach()
+        return PlannedMotion(traj, "" if traj is not None else reason, time.perf_counter() - t0)
+
+    def valid_with(self, twin, Q: np.ndarray, *, exclude=(), drive: float | None = None,
+                   attach=None, margin: float | None = None) -> np.ndarray:
+        """(m,) bool: which configurations (m, n) are valid in the planning scene."""
+        model = self.model
+        model.scene, _ = self.scenes(twin, exclude, margin)
+        model.set_gripper(self.spec.gripper.open if drive is None else drive)
+        if attach is not None:
+            model.attach(*attach)
+        try:
+            return np.array([model.is_valid(q) for q in Q], bool)
+        finally:
+            if attach is not None:
+                model.detach()
+
+
+@dataclass
+class AttemptResult:
+    """What one attempt did.
+
+    picked : the gripper held the object after the lift
+    placed : the runner's claim (module notes)
+    reason : "" on a placement, else why not (the first failure)
+    grasp : the GraspResult used, or None; grasp_results : every candidate's validation
+    steps, outcomes : executed steps and their outcomes (same length)
+    timings_ms : {"sampling", "validation", "planning"}; motion_s : simulated seconds executed
+    collisions : contacts counted as collisions (descriptions)
+    """
+
+    picked: bool = False
+    placed: bool = False
+    reason: str = ""
+    grasp: GraspResult | None = None
+    grasp_results: list = field(default_factory=list)
+    n_candidates: int = 0
+    steps: list = field(default_factory=list)
+    outcomes: list = field(default_factory=list)
+    planned: list = field(default_factory=list)
+    timings_ms: dict = field(default_factory=dict)
+    collisions: list = field(default_factory=list)
+    q_start: np.ndarray | None = None
+    gripper_start: float = 0.0
+    dropped_in_transfer: bool = False
+    bin_change_px: int | None = None  # set by the orchestrator from the frame after the attempt
+    notes: list = field(default_factory=list)
+
+    @property
+    def motion_s(self) -> float:
+        return float(sum(o.duration_s for o in self.outcomes))
+
+    @property
+    def compute_ms(self) -> float:
+        return float(sum(self.timings_ms.get(k, 0.0) for k in ("sampling", "validation", "planning")))
+
+
+def straight(path: np.ndarray, spec, scale: float, blend: float = 0.0) -> Trajectory:
+    """A validated joint path (k, n) timed at ``scale`` of the robot's limits, its corners blended
+    by at most ``blend`` (rad) off the checked path (0: it rests at every state)."""
+    return time_parameterize(np.asarray(path, float), scale * spec.max_velocity, scale * spec.max_acceleration,
+                             blend=blend)
+
+
+def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin, *, T_world_tcp_grasp,
+                        mesh_world, target: str, q_seed: np.ndarray, drive: float, run_config,
+                        margin: float | None = None) -> tuple[np.ndarray | None, str]:
+    """An IK'd, collision-free configuration holding the carried mesh over the bin.
+
+    The hand keeps the grasp's orientation turned by a yaw about the vertical; yaws are ranked by
+    how far the carried footprint would overhang the bin's inner walls (then by the turn); the
+    footprint is centred on the bin and its lowest point ``place_clearance`` above the rim.
+    Returns (q or None, reason).
+    """
+    scene = twin.scene
+    T_bin = scene.T_world_bin
+    inner = scene.bin_inner_extents
+    rim_z = (T_bin @ np.array([0, 0, inner[2], 1.0]))[2]
+    pts_tcp = transform_points(invert(T_world_tcp_grasp), np.asarray(mesh_world.vertices))
+    yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
+    cands, costs = [], []
+    for yaw in yaws:
+        R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp_grasp[:3, :3]
+        p = pts_tcp @ R.T  # carried points about the TCP, world-oriented
+        local = p[:, :2] @ T_bin[:2, :2]  # in the bin's axes
+        lo, hi = local.min(0), local.max(0)
+        overhang = np.maximum(hi - lo - inner[:2], 0.0).sum()
+        centre_local = (lo + hi) / 2
+        T = np.eye(4)
+        T[:3, :3] = R
+        xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
+        T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance - p[:, 2].min()]
+        cands.append(T)
+        costs.append(overhang * 10 + abs(yaw) * 1e-3)
+    order = np.argsort(costs)
+    targets = np.array([cands[i] for i in order])
+    seeds = np.repeat(np.asarray(q_seed, float)[None], len(targets), 0)
+    Q, pe, re = validator.ik.solve(targets, seeds, validator.config.ik_iterations)
+    ok = (pe <= validator.config.ik_position_tolerance) & (re <= np.deg2rad(validator.config.ik_rotation_tolerance_deg))
+    if not ok.any():
+        return None, f"no IK solution over the bin for any of {len(targets)} hand yaws"
+    T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
+    attach = (target, twin.collision_mesh(target), T_tcp_obj)
+    idx = np.flatnonzero(ok)
+    valid = planner.valid_with(twin, Q[idx], exclude=(target,), drive=drive, attach=attach, margin=margin)
+    if not valid.any():
+        return None, f"{len(idx)} IK solutions over the bin, all in collision with the object attached"
+    return Q[idx[np.argmax(valid)]], ""
+
+
+def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
+            sampler_config, mesh_world, run_config, execution_config: ExecutionConfig,
+            rng: np.random.Generator, progress=lambda m: None) -> AttemptResult:
+    """Try to pick the twin body ``target`` and place it in the bin (module notes)."""
+    out = AttemptResult()
+    arm, spec = world.arm, world.arm.spec
+    out.q_start = arm.q()
+    out.gripper_start = float(gripper_state(world, execution_config).drive)
+    home = spec.home.copy()
+    timings = out.timings_ms
+    timings.update(sampling=0.0, validation=0.0, planning=0.0)
+
+    # ---- 1. grasps
+    t = time.perf_counter()
+    grasps = sampler(mesh_world, sampler_config, validator.gripper.params(), rng=rng,
+                     table_height=twin.scene.table_height, n=run_config.grasp_candidates)
+    timings["sampling"] = 1000 * (time.perf_counter() - t)
+    out.n_candidates = len(grasps)
+    if not grasps:
+        out.reason = "no grasp candidates on the mesh"
+        return out
+    results = validator.validate(grasps, twin, target, physics=True)
+    timings["validation"] = results.seconds * 1000
+    out.grasp_results = list(results)
+    valid = sorted(results.valid, key=lambda r: -r.grasp.score)
+    if not valid:
+        out.reason = f"no valid grasp among {len(grasps)} candidates ({_why(results)})"
+        return out
+
+    def plan(start, goal, **kw) -> Trajectory | None:
+        m = planner.plan(twin, start, goal, rng=rng, **kw)
+        timings["planning"] += m.seconds * 1000
+        out.planned.append({"from": np.asarray(start).tolist(), "to": np.asarray(goal).tolist(),
+                            "ok": m.trajectory is not None, "reason": m.reason, "seconds": m.seconds})
+        return m.trajectory
+
+    # ---- 2. to the pre-grasp of the first valid grasp that plans
+    to_pre = None
+    for r in valid[:run_config.grasp_options]:
+        to_pre = plan(out.q_start, r.q_pregrasp)
+        if to_pre is not None:
+            out.grasp = r
+            break
+    if to_pre is None:
+        out.grasp = valid[0]
+        out.reason = f"planning to the pre-grasp failed for the {min(len(valid), run_config.grasp_options)} best " \
+                     f"valid grasps: {out.planned[-1]['reason']}"
+        return out
+    g = out.grasp
+    held_body: list[int] = []
+
+    def run(step: Step) -> StepOutcome:
+        o = execute_step(world, step, execution_config, ignore_bodies=held_body)
+        out.steps.append(step)
+        out.outcomes.append(o)
+        if step.kind == "arm" and step.name in FREE_MOTION_STEPS:
+            for c in o.details.get("contacts", []):  # the held body's contacts are ignored by the log
+                out.collisions.append(f"{step.name}: robot {c['robot_link']} touched {c['body']}")
+        return o
+
+    def go_home(exclude=(), drive=None) -> None:
+        traj = plan(arm.q(), home, exclude=exclude, drive=drive)
+        if traj is None:  # the straight way back, as a real cell's operator would jog it
+            out.notes.append("home: no plan, moved straight")
+            traj = straight(np.array([arm.q(), home]), spec, run_config.approach_speed_scale)
+        run(Step.arm("home", traj))
+
+    o = run(Step.arm("to_pregrasp", to_pre))
+    if not o.success:
+        out.reason = f"to_pregrasp: {o.reason}"
+        go_home()
+        return out
+    scale, blend = run_config.approach_speed_scale, run_config.path_blend_rad
+    run(Step.arm("approach", straight(g.approach, spec, scale, blend)))
+    close = run(Step.gripper("close"))
+    if not close.holding:
+        out.reason = "missed: the gripper closed without holding anything"
+        run(Step.gripper("open"))
+        run(Step.arm("retreat", straight(g.approach[::-1], spec, scale, blend)))
+        go_home(exclude=(target,))
+        return out
+    if close.details.get("holding_body") is not None:
+        held_body.append(int(close.details["holding_body"]))
+    run(Step.arm("lift", straight(g.lift_path, spec, scale, blend)))
+    state = gripper_state(world, execution_config)
+    if not state.holding:
+        out.reason = "dropped during the lift"
+        run(Step.gripper("open"))
+        go_home(exclude=(target,))
+        return out
+    out.picked = True
+
+    # ---- 5. transfer with the object attached, where the grasp holds it (the robot's belief)
+    T_tcp_obj = invert(g.grasp.T_world_tcp) @ twin.body_pose(target)
+    q_lift = arm.q()
+    attach = (target, twin.collision_mesh(target), T_tcp_obj)
+
+    def plan_transfer(q_from: np.ndarray) -> tuple[Trajectory | None, str]:
+        # the carry margin first; where the lifted object is closer than that to something (a tight
+        # neighbour, the arm), the planning margin
+        why = ""
+        for margin in dict.fromkeys((run_config.carry_margin, planner.config.collision_margin)):
+            q_place, why = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
+                                               mesh_world=mesh_world, target=target, q_seed=q_from,
+                                               drive=state.drive, run_config=run_config, margin=margin)
+            if q_place is None:
+                continue
+            traj = plan(q_from, q_place, exclude=(target,), drive=state.drive, attach=attach, margin=margin)
+            if traj is not None:
+                if margin != run_config.carry_margin:
+                    out.notes.append(f"transfer planned with the {margin} m planning margin (not the carry margin)")
+                return traj, ""
+            why = f"planning the transfer failed: {out.planned[-1]['reason']}"
+        return None, why
+
+    transfer, why = plan_transfer(q_lift)
+    higher = None
+    if transfer is None and "start state is invalid" in why:
+        # the lifted object still meets something in the twin (a taller neighbour, or meshes that
+        # overlap by a perception error): lift higher, then transfer from there
+        for extra in (run_config.max_extra_lift / 2, run_config.max_extra_lift):
+            up = _straight_up(validator, q_lift, extra)
+            if up is None or not planner.valid_with(twin, up[-1:], exclude=(target,), drive=state.drive,
+                                                    attach=attach)[0]:
+                continue
+            t2, w2 = plan_transfer(up[-1])
+            if t2 is not None:
+                higher, transfer = up, t2
+                out.notes.append(f"lifted {extra:.3f} m higher before the transfer")
+                break
+            why = w2
+    if transfer is None:
+        out.reason = why
+        # put it back down where it was, let go and leave
+        run(Step.arm("lower", straight(g.lift_path[::-1], spec, scale, blend)))
+        run(Step.gripper("open"))
+        run(Step.arm("retreat", straight(g.approach[::-1], spec, scale, blend)))
+        go_home(exclude=(target,))
+        return out
+    if higher is not None:
+        run(Step.arm("lift_higher", straight(higher, spec, scale, blend)))
+    o = run(Step.arm("transfer", transfer, carrying=target))
+    state = gripper_state(world, execution_config)
+    if not state.holding:
+        out.reason = "dropped during the transfer" + (f" ({o.reason})" if o.reason else "")
+        out.dropped_in_transfer = True  # perhaps into the bin: the next frame tells (the orchestrator)
+        run(Step.gripper("open"))
+        go_home(exclude=(target,))
+        return out
+    run(Step.gripper("open"))
+    out.placed = True  # released over the bin, holding it until then
+    rise = _straight_up(validator, arm.q(), run_config.release_rise)
+    if rise is not None:  # up and away from what lies in the bin before turning home
+        run(Step.arm("rise", straight(rise, spec, scale, blend)))
+    go_home(exclude=(target,))
+    if out.collisions:
+        out.reason = "collision: " + out.collisions[0]
+    return out
+
+
+def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: float = 0.02) -> np.ndarray | None:
+    """IK'd joint path (k, n) moving the TCP straight up by ``height`` (m) from ``q``, or None."""
+    if height <= 0:
+        return None
+    T0 = validator.ik.tcp(np.asarray(q, float)[None])[0]
+    n = max(1, int(np.ceil(height / step)))
+    path = [np.asarray(q, float)]
+    cfg = validator.config
+    for k in range(1, n + 1):
+        T = T0.copy()
+        T[2, 3] += height * k / n
+        Q, pe, re = validator.ik.solve(T[None], path[-1][None], max(4, cfg.ik_iterations // 4))
+        if pe[0] > cfg.ik_position_tolerance or re[0] > np.deg2rad(cfg.ik_rotation_tolerance_deg):
+            return None
+        if np.abs(Q[0] - path[-1]).max() > np.deg2rad(cfg.max_joint_jump_deg):
+            return None
+        path.append(Q[0])
+    return np.array(path)
+
+
+def _why(results) -> str:
+    """The most common rejection reasons, shortened."""
+    counts: dict[str, int] = {}
+    for r in results:
+        key = next((c for c in ("collision", "reachable", "physics") if r.checks[c] is False), "untried")
+        counts[key] = counts.get(key, 0) + 1
+    return ", ".join(f"{k}: {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
