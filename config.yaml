@@ -246,7 +246,7 @@ grasping:
   sampler: antipodal              # antipodal | centroid; antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations
   antipodal:
     n_candidates: 64              # grasps returned at most
-    n_surface_samples: 512        # surface points drawn (area-weighted); each casts one inward ray
+    n_surface_samples: 4096       # surface points drawn (area-weighted); each casts one inward ray
     friction_coefficient: 0.5     # mu: both contact normals within atan(mu) of the closing axis
     ray_spread: 0.5               # inward rays are drawn within this fraction of the friction cone around -normal
     approach_angles: 8            # approach directions per pair, evenly spaced around the pair axis from the most top-down one
@@ -254,7 +254,7 @@ grasping:
     standoff: 0.1                 # m, pre-grasp standoff along -approach; the approach over it must be free
     width_margin: 0.005           # m, widths up to max_width minus this
     min_height_above_table: 0.005 # m, the open fingers' lowest point stays this far above the table
-    max_pad_shift: 0.01           # m, the TCP may back off this much along -approach (contacts toward the fingertips, at most finger_depth / 2) to keep the fingers off the table
+    max_pad_shift: 0.015          # m, the TCP may back off this much along -approach (contacts toward the fingertips, at most finger_depth / 2 plus the fingertips' advance closed to the width, less 2 mm) to keep the open and the closed fingers off the table
     pad_tolerance: 0.004          # m, a closing pad may meet the object this much before its contact
     clearance_scale: 0.02         # m, palm-to-object gap that earns the full clearance term
     w_align: 1.0                  # weight: contact normals' alignment with the closing axis
@@ -283,19 +283,17 @@ grasping:
     ik_restarts: 4                # random seeds tried for the pre-grasp after the home configuration
     max_joint_jump_deg: 30.0      # deg, largest joint change between consecutive approach or lift states
     physics_trials: 24            # physics trials at most per validation, in score order
-    physics_stop_after: 0         # stop the trials once this many held (0: no early stop)
-    squeeze: 0.01                 # m, the gripper is commanded to the grasp width minus this (a position target inside the object, under grip_force): commanding it fully closed makes the xArm's simulated fingers, which lack the real closed linkage, tilt and pinch with their tips
-    trial_mass_scale: 2.0         # the target's mass (and inertia) is scaled by this during the trial: a twin body's density is a guess (500 kg/m^3 by default; household objects span ~200-2500)
-    trial_friction: 0.5           # the target's lateral friction during the trial, at most its own (0: its own): a pessimistic guess
-    grip_force: 0.0               # N, force per gripper joint while closing (0: the robot's gripper.force)
-    close_time: 0.25              # s, simulated time to close the gripper
-    lift_time: 0.25               # s, simulated time of the lift
+    physics_stop_after: 10        # stop the trials once this many held (0: no early stop)
+    trial_mass_scale: 3.0         # the target's mass (and inertia) is scaled by this during the trial, then clipped to [trial_mass_min, trial_mass_max]: a twin body's density is a guess (500 kg/m^3 by default; household objects span ~200-2500)
+    trial_mass_min: 0.3           # kg, the trial's mass is at least this
+    trial_mass_max: 0.9           # kg, and at most this (0: no cap)
+    trial_friction: 0.0           # the target's lateral friction during the trial, at most its own (0: its own; the calibrated setting: the mass carries the pessimism)
     shake_amplitude: 0.01         # m, radius of the TCP's horizontal circles while shaking
     shake_angle_deg: 8.0          # deg, amplitude of the TCP's twist about the approach axis while shaking
     shake_frequency: 4.0          # Hz, shake frequency: peak acceleration amplitude x (2 pi f)^2 (0.63 g at 1 cm, 4 Hz)
     shake_cycles: 1               # shake periods
     settle_time: 0.05             # s, simulated time held still after the lift and after the shake
-    hold_tolerance: 0.01          # m, largest object displacement relative to the TCP that still counts as held
+    hold_tolerance: 0.02          # m, largest object displacement relative to the TCP that still counts as held
     seed: 0                       # seed of the IK restarts
 
 bodies:

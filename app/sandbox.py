@@ -49,11 +49,12 @@ from perception.frame import project
 from perception.transforms import invert, look_at, transform_points
 from robot.bodies import BodyConfig, make_body
 from robot.camera import Camera
+from robot.execution import ExecutionConfig
 from robot.objects import ObjectModel, ObjectSetError
 from robot.twin import Twin
 
 __all__ = ["SandboxConfig", "SandboxError", "run_sandbox", "format_table", "resting_pose", "draw_grasps",
-           "sampler_of", "validation_config", "body_config"]
+           "sampler_of", "validation_config", "body_config", "execution_config"]
 
 _GREEN = (60, 200, 60)  # BGR
 _RED = (60, 60, 230)
@@ -86,6 +87,11 @@ def validation_config(config) -> ValidationConfig:
 
 def body_config(config) -> BodyConfig:
     return config.bodies
+
+
+def execution_config(config) -> ExecutionConfig:
+    """``config.execution`` when the config has that section, else :class:`ExecutionConfig`'s defaults."""
+    return getattr(config, "execution", None) or ExecutionConfig()
 
 
 def sampler_of(config) -> tuple[str, Callable, object]:
@@ -194,7 +200,7 @@ def run_sandbox(config, *, object_dir: Path | None = None, mesh: Path | None = N
         gripper = GripperModel.for_robot(twin.arm.spec.name)
         vcfg = validation_config(config)
         t = time.perf_counter()
-        validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, vcfg, gripper)
+        validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, vcfg, gripper, execution_config(config))
         t_setup = time.perf_counter() - t
         sampler_name, sampler, scfg = sampler_of(config)
         t = time.perf_counter()

@@ -50,8 +50,13 @@ class GripperParams:
     finger_depth: float = field(default=0.03, metadata=_spec("m", 0.002, 0.2, "pad length along the approach (z), centred on the TCP: fingertips at z = +finger_depth / 2"))
     finger_width: float = field(default=0.02, metadata=_spec("m", 0.002, 0.2, "pad size across (along x)"))
     palm_clearance: float = field(default=0.05, metadata=_spec("m", 0.0, 0.3, "free depth between the fingers from the TCP back to the palm (the palm face is at z = -palm_clearance)"))
+    tip_advance: tuple = field(default=(), metadata=_spec("m", doc="(width, advance) pairs, widths increasing: how far (m) the fingertips move forward along the approach when the gripper closes from fully open to that width (m), linear between pairs; empty: not at all (parallel prismatic fingers)"))
 
     def __post_init__(self) -> None:
+        adv = np.asarray(self.tip_advance, float).reshape(-1, 2) if len(self.tip_advance) else np.zeros((0, 2))
+        if not np.all(np.isfinite(adv)) or np.any(np.diff(adv[:, 0]) <= 0):
+            raise ValueError(f"gripper: tip_advance must be finite (width, advance) pairs with increasing widths, "
+                             f"got {self.tip_advance!r}")
         if not 0.0 <= self.min_width < self.max_width:
             raise ValueError(f"gripper: need 0 <= min_width ({self.min_width}) < max_width ({self.max_width})")
         for name in ("finger_depth", "finger_width"):
@@ -60,6 +65,15 @@ class GripperParams:
         if self.palm_clearance < self.finger_depth / 2:
             raise ValueError(f"gripper: palm_clearance ({self.palm_clearance}) must be at least "
                              f"finger_depth / 2 ({self.finger_depth / 2}): the pads sit in front of the palm")
+
+    def advance(self, width) -> np.ndarray:
+        """Forward travel (m) of the fingertips along the approach when closed to ``width`` (m; any
+        shape) from fully open (:attr:`tip_advance`, held at the ends; 0 when it is empty)."""
+        width = np.asarray(width, float)
+        if not len(self.tip_advance):
+            return np.zeros_like(width)
+        adv = np.asarray(self.tip_advance, float).reshape(-1, 2)
+        return np.interp(width, adv[:, 0], adv[:, 1])
 
 
 #: Gripper numbers by robot name (urdf/robots.yaml): xArm gripper (85 mm stroke), Franka hand (80 mm).

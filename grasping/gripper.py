@@ -30,7 +30,9 @@ Measured geometry (TCP frame, metres, from the collision meshes' vertices)
 samplers: ``max_width = max_opening``, ``finger_depth = 2 tip_z`` (the samplers centre the pads
 on the TCP: fingertips at ``+finger_depth / 2``, exactly the measured tips; the real pads reach
 further back, which only adds contact area), ``finger_width = pad_width``,
-``palm_clearance = -palm_z``.
+``palm_clearance = -palm_z``, ``tip_advance``: the fingertips' forward travel at each opening
+(the xArm's parallelogram: ~13 mm closed to 30 mm; what a sampler needs to keep closed fingers off
+the table).
 
 Collision queries treat the hand's link meshes as surfaces (FCL BVHs); boxes of a
 :class:`robot.collision.CollisionScene` are solid, its mesh bodies are surfaces, and convex bodies
@@ -270,7 +272,18 @@ class GripperModel:
         depth = min(2 * self.tip_z, self.pad_depth)
         return replace(base, max_width=self.max_opening, min_width=max(base.min_width, self.min_opening),
                        finger_depth=depth, finger_width=self.pad_width,
-                       palm_clearance=max(-self.palm_z, depth / 2))
+                       palm_clearance=max(-self.palm_z, depth / 2), tip_advance=self.tip_advance())
+
+    def tip_advance(self, samples: int = 12) -> tuple:
+        """((width, advance), ...) m, widths increasing: the fingertips' travel along the approach
+        (+z) from the open drive to the drive at that opening, at ``samples`` drives from closed to
+        open (:attr:`GripperParams.tip_advance`)."""
+        out = []
+        for d in np.linspace(self.closed_drive, self.open_drive, samples):
+            tip = min(self._link_vertices(f, d)[:, 2].max() for f in self.finger_links)
+            out.append((max(self.opening(d), 0.0), max(tip - self.tip_z, 0.0)))
+        out.sort()
+        return tuple((float(w), float(a)) for i, (w, a) in enumerate(out) if i == 0 or w > out[i - 1][0] + 1e-9)
 
     def summary(self) -> dict:
         """The measured numbers (m) as plain data."""

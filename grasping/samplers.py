@@ -47,6 +47,7 @@ __all__ = ["AntipodalConfig", "CentroidConfig", "sample_antipodal", "sample_cent
 _MIN_HEIGHT = 0.005     # m, default fingertip clearance above the table
 _WIDTH_MARGIN = 0.005   # m, default margin below the gripper's full opening
 _RAY_EPS = 1e-4         # m, rays start this far inside their surface point
+_PAD_EDGE = 0.002       # m, a contact stays this far behind the (closed) fingertips
 _SWEEP_FACTOR = 4       # antipodal sweeps candidates until this many per grasp asked for are free
 _DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -67,7 +68,7 @@ class AntipodalConfig:
     directions around each pair's axis, scored by alignment, centring, clearance and top-down."""
 
     n_candidates: int = field(default=64, metadata=_spec("", 1, 10000, "grasps returned at most"))
-    n_surface_samples: int = field(default=512, metadata=_spec("", 8, 100000, "surface points drawn (area-weighted); each casts one inward ray"))
+    n_surface_samples: int = field(default=4096, metadata=_spec("", 8, 100000, "surface points drawn (area-weighted); each casts one inward ray"))
     friction_coefficient: float = field(default=0.5, metadata=_spec("", 0.01, 2.0, "mu: both contact normals within atan(mu) of the closing axis"))
     ray_spread: float = field(default=0.5, metadata=_spec("", 0.0, 1.0, "inward rays are drawn within this fraction of the friction cone around -normal"))
     approach_angles: int = field(default=8, metadata=_spec("", 1, 72, "approach directions per pair, evenly spaced around the pair axis from the most top-down one"))
@@ -75,7 +76,7 @@ class AntipodalConfig:
     standoff: float = field(default=DEFAULT_APPROACH_OFFSET, metadata=_spec("m", 0.0, 0.5, "pre-grasp standoff along -approach; the approach over it must be free"))
     width_margin: float = field(default=_WIDTH_MARGIN, metadata=_spec("m", 0.0, 0.05, "widths up to max_width minus this"))
     min_height_above_table: float = field(default=_MIN_HEIGHT, metadata=_spec("m", 0.0, 0.1, "the open fingers' lowest point stays this far above the table"))
-    max_pad_shift: float = field(default=0.01, metadata=_spec("m", 0.0, 0.1, "the TCP may back off this much along -approach (contacts toward the fingertips, at most finger_depth / 2) to keep the fingers off the table"))
+    max_pad_shift: float = field(default=0.015, metadata=_spec("m", 0.0, 0.1, "the TCP may back off this much along -approach (contacts toward the fingertips, at most finger_depth / 2 plus the fingertips' advance closed to the width, less 2 mm) to keep the open and the closed fingers off the table"))
     pad_tolerance: float = field(default=0.004, metadata=_spec("m", 0.0, 0.05, "a closing pad may meet the object this much before its contact"))
     clearance_scale: float = field(default=0.02, metadata=_spec("m", 0.001, 0.5, "palm-to-object gap that earns the full clearance term"))
     w_align: float = field(default=1.0, metadata=_spec("", 0.0, 100.0, "weight: contact normals' alignment with the closing axis"))
@@ -190,12 +191,23 @@ def _frames(y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([np.cross(y, z), y, z], axis=-1), flip
 
 
-def _lowest_finger_z(R: np.ndarray, c: np.ndarray, g) -> np.ndarray:
-    """(M,) world z of the lowest corner of the open fingers (x +-finger_width/2, y +-max_width/2,
-    z from -palm_clearance to +finger_depth/2 in the TCP frame)."""
-    corners = np.array([[sx * g.finger_width / 2, sy * g.max_width / 2, z] for sx in (-1, 1)
-                        for sy in (-1, 1) for z in (-g.palm_clearance, g.finger_depth / 2)])
-    return c[:, 2] + (R[:, 2, :] @ corners.T).min(axis=1)
+def _lowest_finger_z(R: np.ndarray, c: np.ndarray, g, width: np.ndarray | None = None) -> np.ndarray:
+    """(M,) world z of the lowest corner of the fingers: open (x +-finger_width/2, y +-max_width/2,
+    z from -palm_clearance to +finger_depth/2 in the TCP frame) and, with ``width`` (M,) m, also
+    closed to it (y +-width/2, the fingertips ``g.advance(width)`` further forward: the xArm's
+    parallelogram swings them ~13 mm down as it closes on a 3 cm handle)."""
+    def lowest(half_y, z_hi):
+        return (c[:, 2] - np.abs(R[:, 2, 0]) * g.finger_width / 2 - np.abs(R[:, 2, 1]) * half_y
+                + np.minimum(-R[:, 2, 2] * g.palm_clearance, R[:, 2, 2] * z_hi))
+    low = lowest(g.max_width / 2, g.finger_depth / 2)
+    if width is None:
+        return low
+    return np.minimum(low, lowest(np.asarray(width) / 2, g.finger_depth / 2 + _advance(g, width)))
+
+
+def _advance(g, width) -> np.ndarray:
+    """The fingertips' forward travel (m) closed to ``width``; 0 for a gripper without the table."""
+    return g.advance(width) if hasattr(g, "advance") else np.zeros_like(np.asarray(width, float))
 
 
 def _blocked(obj: _Object, origins, directions, free_length) -> tuple[np.ndarray, np.ndarray]:
@@ -330,7 +342,8 @@ def sample_antipodal(mesh: trimesh.Trimesh, config: AntipodalConfig = AntipodalC
     reach below ``table_height + min_height_above_table`` and those whose approach or closing is
     blocked by the mesh are dropped. The TCP is the contacts' midpoint, backed off along -z by up
     to ``max_pad_shift`` (contacts toward the fingertips; ``info["pad_shift"]``) where that lifts
-    the fingers clear of the table. Score, in [0, 1]: the weighted mean of alignment (mean
+    the fingers clear of the table, open and closed to the width (``gripper.tip_advance``: the
+    xArm's fingertips swing ~13 mm forward closing on a 3 cm handle lying on the table). Score, in [0, 1]: the weighted mean of alignment (mean
     contact-normal cosine, rescaled so the cone's edge is 0), centring (1 - distance from the
     centroid to the closing line / half the bounding diagonal), clearance (palm gap /
     ``clearance_scale``, capped at 1) and top-down (cosine of the approach to straight down,
@@ -344,10 +357,11 @@ def sample_antipodal(mesh: trimesh.Trimesh, config: AntipodalConfig = AntipodalC
     p, q, a, width, cos_p, cos_q = _antipodal_pairs(obj, cfg, g, rng)
     pair, z, R, flip = _approach_frames(a, cfg.approach_angles, cfg.max_tilt)
     c = 0.5 * (p + q)[pair]
-    # back the TCP off along -z (contacts toward the fingertips) where the fingers reach the table
-    deficit = table_height + cfg.min_height_above_table - _lowest_finger_z(R, c, g)
+    # back the TCP off along -z (contacts toward the fingertips) where the fingers, open or closed
+    # to the width, reach the table; the contacts must stay on the closed pads
+    deficit = table_height + cfg.min_height_above_table - _lowest_finger_z(R, c, g, width[pair])
     shift = np.where(deficit > 0, deficit / np.maximum(-z[:, 2], 1e-9), 0.0)
-    keep = shift <= min(cfg.max_pad_shift, g.finger_depth / 2)
+    keep = shift <= np.minimum(cfg.max_pad_shift, g.finger_depth / 2 + _advance(g, width[pair]) - _PAD_EDGE)
     pair, z, R, flip, shift = pair[keep], z[keep], R[keep], flip[keep], shift[keep]
     c = c[keep] - shift[:, None] * z
 

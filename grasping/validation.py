@@ -24,30 +24,40 @@ Checks (in this order; a candidate stops at its first failure and the later chec
    the hand; the carried object itself is not checked, a 10 cm lift straight up rarely meets
    anything).
 3. **physics** (the twin's PyBullet, inside :meth:`robot.twin.Twin.saved`, so the twin is put
-   back) -- the target's mass is scaled by ``trial_mass_scale`` and its friction lowered to
-   ``trial_friction`` (a twin body's density and friction are guesses; the trial is made
-   pessimistic, and both are restored after it); the arm is reset to the grasp configuration with
-   the gripper open; the gripper closes under force control (:meth:`robot.arm.Arm.command_gripper`
-   with ``grip_force``) toward the grasp width minus ``squeeze`` (:func:`closing_drive`; commanding
-   it fully closed makes the simulated xArm fingers, which lack the real closed linkage, tilt and
-   pinch with their tips); the arm follows the IK lift path, then shakes (``shake_cycles`` periods
-   at ``shake_frequency``: the TCP circles horizontally with radius ``shake_amplitude`` while
-   twisting ``shake_angle_deg`` about the approach, commanded every physics step). It **holds**
-   when, after the lift and again after the shake, the object touches both fingers and has moved
-   less than ``hold_tolerance`` relative to the TCP since the gripper closed.
+   back) -- the target's mass (and inertia) is set to :meth:`GraspValidator.trial_mass`: the twin
+   body's mass times ``trial_mass_scale``, clipped to ``[trial_mass_min, trial_mass_max]``, and its
+   friction to ``trial_friction`` (0: its own); both are restored after it. The arm is reset to the
+   grasp configuration with the gripper open; the gripper closes **as a pick does**,
+   :func:`robot.execution.close_gripper` with the validator's
+   :class:`~robot.execution.ExecutionConfig` (it must report holding the target); the arm follows
+   the IK lift path with :func:`robot.execution.follow_path` (time-parameterised at the robot's
+   limits, as executed), then shakes (``shake_cycles`` periods at ``shake_frequency``: the TCP
+   circles horizontally with radius ``shake_amplitude`` while twisting ``shake_angle_deg`` about
+   the approach, commanded every physics step). It **holds** when, after the lift and again after
+   the shake, the object touches both fingers and has moved less than ``hold_tolerance`` relative
+   to the TCP since the gripper closed.
 
 Bounded time: checks 1 and 2 take ~0.1-0.4 s for 64 candidates. The physics trial (~200 physics
-steps, 40-90 ms) runs only for candidates that passed 1 and 2, in score order, at most
-``physics_trials`` of them (24: ~1-2 s), and stops early once ``physics_stop_after`` have held
-(0: no early stop; a pick needs 1). Candidates left untried get ``physics = None``,
+steps and one lift parameterisation, ~80 ms) runs only for candidates that passed 1 and 2, in
+score order, at most ``physics_trials`` of them, and stops once ``physics_stop_after`` have held
+(10: a pick needs 1; 0: no early stop). Candidates left untried get ``physics = None``,
 ``valid = False`` and a reason saying so. With ``physics=False`` (or ``physics_trials = 0``) the
 trial is skipped and ``valid`` means checks 1 and 2 passed.
 
-Calibration (``twinpick bench grasp`` on the YCB dev set): the trial is deliberately pessimistic
-(``trial_mass_scale`` 2, ``trial_friction`` 0.5, ``hold_tolerance`` 10 mm) -- with the body's own
-mass the best valid grasp of a dense object (the YCB master chef can, 1030 kg/m^3 against the
-twin's 500) slipped out in the world in ~7 % of trials; pessimism trades coverage (objects with
-no valid grasp) for precision (a valid grasp lifts).
+Calibration (``twinpick bench grasp --objects ../shared/assets/ycb --trials 10``, grasps executed in
+the world with the same :mod:`robot.execution` primitives): a twin body's mass is volume x 500
+kg/m^3, off by 0.2x (the hammer: 0.13 kg in the twin, 0.67 true) to 2.6x (the chips can: 0.53
+against 0.21), and its friction 0.8 against the world's 0.5-1.0; what the twin cannot know is
+covered by a heavy trial in a plausible range -- 3x the twin's mass within [0.3, 0.9] kg, the
+body's own friction -- and a 20 mm slip tolerance (the world's lift test allows 20 mm too). A
+sweep over 146 executions (the 8 best reachable candidates of 21 seed-0 trials; mass x1 / 0.3 /
+0.6 / 1.0 / 1.5 kg, friction 0.4 / 0.5 / own, tolerance 5-200 mm) put the old setting (x2,
+friction 0.5, 10 mm) at 58 % agreement, precision 1.00, recall 0.48; 0.6 kg / own / 20 mm at
+80 %, 1.00, 0.76; 1 kg and more rejected most grasps that lift. Over the dev set (seed 0, 80
+trials; best valid grasp and best physics-rejected one executed per trial) the twin and the world
+agree on 73 % of 112 executions (53 % of 88 before) and 65 of the 67 best valid grasps lift (the
+two that do not: the power drill lying on its side, 0.9 kg true against a 0.87 kg trial); 28 of 45
+rejected grasps still lifted (40 of 59 before): the trial stays pessimistic, by design.
 
 Usage::
 
@@ -70,9 +80,9 @@ from perception.params import spec as _spec
 from grasping.gripper import GripperModel
 from perception.transforms import invert, pose_dict
 from robot.collision import CollisionScene, RobotCollisionModel
+from robot.execution import ExecutionConfig, close_gripper, follow_path
 
-__all__ = ["ValidationConfig", "GraspResult", "GraspResults", "GraspValidator", "BatchIK", "validate",
-           "closing_drive", "CHECKS"]
+__all__ = ["ValidationConfig", "GraspResult", "GraspResults", "GraspValidator", "BatchIK", "validate", "CHECKS"]
 
 #: The checks, in the order they run; each result's ``checks`` has these keys.
 CHECKS = ("collision", "reachable", "physics")
@@ -93,19 +103,17 @@ class ValidationConfig:
     ik_restarts: int = field(default=4, metadata=_spec("", 0, 100, "random seeds tried for the pre-grasp after the home configuration"))
     max_joint_jump_deg: float = field(default=30.0, metadata=_spec("deg", 1.0, 360.0, "largest joint change between consecutive approach or lift states"))
     physics_trials: int = field(default=24, metadata=_spec("", 0, 1000, "physics trials at most per validation, in score order"))
-    physics_stop_after: int = field(default=0, metadata=_spec("", 0, 1000, "stop the trials once this many held (0: no early stop)"))
-    squeeze: float = field(default=0.01, metadata=_spec("m", 0.0, 0.1, "the gripper is commanded to the grasp width minus this (a position target inside the object, under grip_force): commanding it fully closed makes the xArm's simulated fingers, which lack the real closed linkage, tilt and pinch with their tips"))
-    trial_mass_scale: float = field(default=2.0, metadata=_spec("", 0.1, 20.0, "the target's mass (and inertia) is scaled by this during the trial: a twin body's density is a guess (500 kg/m^3 by default; household objects span ~200-2500)"))
-    trial_friction: float = field(default=0.5, metadata=_spec("", 0.0, 5.0, "the target's lateral friction during the trial, at most its own (0: its own): a pessimistic guess"))
-    grip_force: float = field(default=0.0, metadata=_spec("N", 0.0, 1000.0, "force per gripper joint while closing (0: the robot's gripper.force)"))
-    close_time: float = field(default=0.25, metadata=_spec("s", 0.01, 5.0, "simulated time to close the gripper"))
-    lift_time: float = field(default=0.25, metadata=_spec("s", 0.01, 5.0, "simulated time of the lift"))
+    physics_stop_after: int = field(default=10, metadata=_spec("", 0, 1000, "stop the trials once this many held (0: no early stop)"))
+    trial_mass_scale: float = field(default=3.0, metadata=_spec("", 0.1, 20.0, "the target's mass (and inertia) is scaled by this during the trial, then clipped to [trial_mass_min, trial_mass_max]: a twin body's density is a guess (500 kg/m^3 by default; household objects span ~200-2500)"))
+    trial_mass_min: float = field(default=0.3, metadata=_spec("kg", 0.0, 20.0, "the trial's mass is at least this"))
+    trial_mass_max: float = field(default=0.9, metadata=_spec("kg", 0.0, 20.0, "and at most this (0: no cap)"))
+    trial_friction: float = field(default=0.0, metadata=_spec("", 0.0, 5.0, "the target's lateral friction during the trial, at most its own (0: its own; the calibrated setting: the mass carries the pessimism)"))
     shake_amplitude: float = field(default=0.01, metadata=_spec("m", 0.0, 0.1, "radius of the TCP's horizontal circles while shaking"))
     shake_angle_deg: float = field(default=8.0, metadata=_spec("deg", 0.0, 90.0, "amplitude of the TCP's twist about the approach axis while shaking"))
     shake_frequency: float = field(default=4.0, metadata=_spec("Hz", 0.1, 20.0, "shake frequency: peak acceleration amplitude x (2 pi f)^2 (0.63 g at 1 cm, 4 Hz)"))
     shake_cycles: int = field(default=1, metadata=_spec("", 0, 20, "shake periods"))
     settle_time: float = field(default=0.05, metadata=_spec("s", 0.0, 5.0, "simulated time held still after the lift and after the shake"))
-    hold_tolerance: float = field(default=0.010, metadata=_spec("m", 0.001, 0.2, "largest object displacement relative to the TCP that still counts as held"))
+    hold_tolerance: float = field(default=0.020, metadata=_spec("m", 0.001, 0.2, "largest object displacement relative to the TCP that still counts as held"))
     seed: int = field(default=0, metadata=_spec("", 0, None, "seed of the IK restarts"))
 
     def __post_init__(self) -> None:
@@ -297,20 +305,25 @@ class GraspValidator:
     spec : robot.arm.RobotSpec; T_world_base : (4, 4) the robot's mount
     config : ValidationConfig
     gripper : GripperModel (default :meth:`GripperModel.for_robot` of ``spec.name``)
+    execution : robot.execution.ExecutionConfig the physics trial closes the gripper and lifts with
+        (:func:`robot.execution.close_gripper`, :func:`robot.execution.follow_path`): pass the one
+        the grasp will be executed with
     """
 
     def __init__(self, spec, T_world_base: np.ndarray, config: ValidationConfig = ValidationConfig(),
-                 gripper: GripperModel | None = None):
+                 gripper: GripperModel | None = None, execution: ExecutionConfig | None = None):
         t0 = time.perf_counter()
         self.spec, self.config = spec, config
+        self.execution = execution or ExecutionConfig()
         self.gripper = gripper or GripperModel.for_robot(spec.name)
         self.model = RobotCollisionModel(spec, T_world_base, CollisionScene(config.collision_margin))
         self.ik = BatchIK(self.model.kinematics, spec)
         self.setup_seconds = time.perf_counter() - t0
 
     @classmethod
-    def for_twin(cls, twin, config: ValidationConfig = ValidationConfig()) -> "GraspValidator":
-        return cls(twin.arm.spec, twin.arm.T_world_base, config)
+    def for_twin(cls, twin, config: ValidationConfig = ValidationConfig(),
+                 execution: ExecutionConfig | None = None) -> "GraspValidator":
+        return cls(twin.arm.spec, twin.arm.T_world_base, config, execution=execution)
 
     # ------------------------------------------------------------------ scenes
     def scenes(self, twin, target: str) -> tuple[CollisionScene, CollisionScene, dict]:
@@ -529,48 +542,52 @@ class GraspValidator:
         return None
 
     # ------------------------------------------------------------------ 3. physics
+    def trial_mass(self, mass: float) -> float:
+        """The target's mass (kg) during the trial, from the twin body's ``mass`` (kg)."""
+        cfg = self.config
+        m = max(cfg.trial_mass_scale * mass, cfg.trial_mass_min)
+        return min(m, cfg.trial_mass_max) if cfg.trial_mass_max > 0 else m
+
     def _physics(self, r: GraspResult, twin, target: str) -> None:
-        cfg, arm = self.config, twin.arm
-        dt = twin.config.world.time_step
-        steps = lambda seconds: max(1, int(round(seconds / dt)))  # noqa: E731
-        force = cfg.grip_force or arm.spec.gripper.force
+        cfg = self.config
         body = twin.body_id(target)
-        fingers = [arm.link_index[f] for f in self.gripper.finger_links]
-        shake = self._shake_configurations(r, dt)
-        info: dict = {}
+        fingers = [twin.arm.link_index[f] for f in self.gripper.finger_links]
+        shake = self._shake_configurations(r, twin.config.world.time_step)
         dyn = twin.client.getDynamicsInfo(body, -1)
         mass, friction, inertia = dyn[0], dyn[1], dyn[2]
+        scale = self.trial_mass(mass) / mass
         trial_friction = min(friction, cfg.trial_friction) if cfg.trial_friction > 0 else friction
-        twin.client.changeDynamics(body, -1, mass=mass * cfg.trial_mass_scale, lateralFriction=trial_friction,
-                                   localInertiaDiagonal=[v * cfg.trial_mass_scale for v in inertia])
+        twin.client.changeDynamics(body, -1, mass=mass * scale, lateralFriction=trial_friction,
+                                   localInertiaDiagonal=[v * scale for v in inertia])
+        info: dict = {"mass": mass * scale, "friction": trial_friction}
         try:
-            self._trial(r, twin, target, body, fingers, shake, force, steps, info)
+            self._trial(r, twin, target, body, fingers, shake, info)
         finally:
             twin.client.changeDynamics(body, -1, mass=mass, lateralFriction=friction, localInertiaDiagonal=inertia)
 
     def _trial(self, r: GraspResult, twin, target: str, body: int, fingers: list[int], shake: np.ndarray,
-               force: float, steps: Callable[[float], int], info: dict) -> None:
-        cfg, arm = self.config, twin.arm
+               info: dict) -> None:
+        cfg, ex, arm = self.config, self.execution, twin.arm
+        g = arm.spec.gripper
+        settle = max(1, int(round(cfg.settle_time / twin.config.world.time_step)))
         with twin.saved():
-            arm.reset(r.q_grasp, arm.spec.gripper.open)
+            arm.reset(r.q_grasp, g.open)
             arm.command(r.q_grasp)
-            arm.command_gripper(arm.spec.gripper.open, force)
+            arm.command_gripper(g.open, ex.gripper_force or g.force)
             z0 = twin.body_pose(target)[2, 3]
-            arm.command_gripper(closing_drive(self.gripper, r.grasp, cfg), force)
-            twin.step(steps(cfg.close_time))
+            closed = close_gripper(twin, ex)
+            info["fraction_closed"] = closed.fraction_closed
             touching = self._touching(twin, body, fingers)
-            if not all(touching):
+            if not (closed.holding and closed.holding_body == body and all(touching)):
                 missing = [f for f, t in zip(self.gripper.finger_links, touching) if not t]
-                r.info["physics"] = {"touching": touching}
+                r.info["physics"] = {**info, "touching": touching}
                 r.fail("physics", "nothing gripped after closing" if not any(touching)
-                       else f"not gripped after closing (no contact on {', '.join(missing)})")
+                       else f"not gripped after closing (no contact on {', '.join(missing)})" if missing
+                       else f"not gripped after closing (the gripper closed to {closed.fraction_closed:.0%})")
                 return
             T0 = self._tcp_object(twin, target)
-            per = steps(cfg.lift_time / max(1, len(r.lift_path) - 1))
-            for q in r.lift_path[1:]:
-                arm.command(q)
-                twin.step(per)
-            twin.step(steps(cfg.settle_time))
+            follow_path(twin, r.lift_path, ex, ignore_bodies=(body,))
+            twin.step(settle)
             info["lift_slip"] = _slip(T0, self._tcp_object(twin, target))
             info["lift_rise"] = float(twin.body_pose(target)[2, 3] - z0)
             verdict = self._held(twin, body, fingers, info["lift_slip"])
@@ -582,7 +599,7 @@ class GraspValidator:
                 arm.command(q)
                 twin.step(1)
             arm.command(r.q_lift)
-            twin.step(steps(cfg.settle_time))
+            twin.step(settle)
             info["shake_slip"] = _slip(T0, self._tcp_object(twin, target))
             verdict = self._held(twin, body, fingers, info["shake_slip"])
         r.info["physics"] = info
@@ -633,24 +650,19 @@ class GraspValidator:
         return ""
 
 
-def closing_drive(gripper: GripperModel, grasp: Grasp, config: ValidationConfig) -> float:
-    """The gripper drive value to command when closing on ``grasp``: its width minus
-    ``config.squeeze`` (clipped to the gripper's range). Executing a grasp in the world should close
-    the same way as the trial did."""
-    return gripper.drive_for_opening(max(grasp.width - config.squeeze, gripper.min_opening))
-
-
 def validate(grasps: Sequence[Grasp], twin, target_name: str, config: ValidationConfig = ValidationConfig(), *,
              physics: bool = True, validator: GraspValidator | None = None,
-             progress: Callable[[str], None] | None = None) -> GraspResults:
+             progress: Callable[[str], None] | None = None,
+             execution: ExecutionConfig | None = None) -> GraspResults:
     """Validate ``grasps`` of the twin body ``target_name`` (see the module notes).
 
     ``validator`` reuses models built before (building them takes ~0.5 s: robot collision
-    meshes, exclusions, the gripper); without it one is built for the twin's robot and config.
+    meshes, exclusions, the gripper); without it one is built for the twin's robot, ``config``
+    and ``execution`` (default :class:`robot.execution.ExecutionConfig`).
     Returns the results in the order of ``grasps``, with ``seconds`` and ``timings_ms``.
     """
     if validator is None:
-        validator = GraspValidator.for_twin(twin, config)
+        validator = GraspValidator.for_twin(twin, config, execution)
     elif validator.config != config:
         raise ValueError("validate: the validator was built with another ValidationConfig")
     return validator.validate(grasps, twin, target_name, physics=physics, progress=progress)

@@ -16,7 +16,9 @@ The primitives work on anything with ``.client``, ``.arm``, ``.step`` and ``.con
   ``goal_tolerance_rad`` of it and slower than ``settle_velocity``, or ``settle_timeout_s`` passes.
   Contacts of the robot with other bodies are logged throughout and may abort the motion.
 - :func:`move_to` is a straight joint-space move, time-parameterised at the robot's limits times
-  ``move_speed_scale``, for short approach, grasp and lift motions (no collision checking).
+  ``move_speed_scale``, for short approach, grasp and lift motions (no collision checking);
+  :func:`follow_path` follows a dense joint path (a validated grasp's IK approach or lift, straight
+  in Cartesian space) the same way, its corners blended by ``path_blend_rad``.
 - :func:`close_gripper` / :func:`open_gripper` move the gripper with a set point leading the
   measured drive (see :func:`_drive_gripper`) until the drive stops; :func:`hold` lets time pass.
   The arm keeps its last set point meanwhile (command it first, e.g. by a motion).
@@ -63,11 +65,12 @@ class ExecutionConfig:
     settle_timeout_s: float = field(default=1.0, metadata=spec("s", 0.0, 30.0, "longest hold of the final set point after a trajectory"))
     start_tolerance_rad: float = field(default=0.05, metadata=spec("rad", 1e-4, 1.0, "a trajectory starting further than this from the arm is refused"))
     abort_tracking_error_rad: float = field(default=0.3, metadata=spec("rad", 0.01, 10.0, "following error that stops a motion (the controller's fault)"))
-    move_speed_scale: float = field(default=1.0, metadata=spec("", 0.01, 1.0, "move_to: fraction of the robot's velocity and acceleration limits"))
+    move_speed_scale: float = field(default=1.0, metadata=spec("", 0.01, 1.0, "move_to, follow_path: fraction of the robot's velocity and acceleration limits"))
+    path_blend_rad: float = field(default=0.05, metadata=spec("rad", 0.0, 1.0, "follow_path: corner blend of the dense path's time parameterisation (0: rest at every state)"))
     contact_force_min: float = field(default=0.5, metadata=spec("N", 0.0, 1000.0, "a contact counts from this normal force"))
     gripper_force: float = field(default=0.0, metadata=spec("N", 0.0, 1000.0, "force (N m for revolute joints) limit per gripper joint (0: the robot's gripper.force, urdf/robots.yaml)"))
     gripper_lead_fraction: float = field(default=0.1, metadata=spec("", 0.001, 1.0, "the gripper set point leads the measured drive by this fraction of the stroke while it runs freely: the speed (1: straight to the target under the force limit)"))
-    squeeze_fraction: float = field(default=0.03, metadata=spec("", 0.001, 1.0, "and by this once it is slowed by an object: the squeeze"))
+    squeeze_fraction: float = field(default=0.5, metadata=spec("", 0.001, 1.0, "and by this once it is slowed by an object: the squeeze"))
     gripper_timeout_s: float = field(default=2.0, metadata=spec("s", 0.05, 10.0, "longest close or open"))
     gripper_stall_rate: float = field(default=0.1, metadata=spec("1/s", 1e-4, 10.0, "the drive counts as stopped below this speed, strokes per second"))
     gripper_stall_time_s: float = field(default=0.1, metadata=spec("s", 0.004, 2.0, "over this window"))
@@ -325,6 +328,24 @@ def move_to(world, q: np.ndarray, config: ExecutionConfig = ExecutionConfig(), *
     return execute_trajectory(world, traj, config, **kwargs)
 
 
+def follow_path(world, path: np.ndarray, config: ExecutionConfig = ExecutionConfig(), **kwargs) -> ExecutionResult:
+    """Follow a dense joint path (k, n) rad -- e.g. a validated grasp's IK approach or lift, whose
+    states are ~1 cm of TCP apart -- time-parameterised at the robot's limits times
+    ``config.move_speed_scale``, its corners blended by ``config.path_blend_rad`` (unchecked: the
+    path is dense and near-straight, so a blend stays within a fraction of a millimetre of it);
+    keyword arguments go to :func:`execute_trajectory`."""
+    arm = world.arm
+    path = np.asarray(path, float)
+    if path.ndim != 2 or path.shape[1] != arm.dof or not np.all(np.isfinite(path)):
+        raise ValueError(f"follow_path: path must be (k, {arm.dof}) finite joint values, got shape {path.shape}")
+    if len(path) == 1:
+        return move_to(world, path[0], config, **kwargs)
+    s = config.move_speed_scale
+    traj = time_parameterize(path, s * arm.spec.max_velocity, s * arm.spec.max_acceleration,
+                             blend=config.path_blend_rad)
+    return execute_trajectory(world, traj, config, **kwargs)
+
+
 def hold(world, seconds: float) -> float:
     """Let ``seconds`` of simulated time pass with every motor holding its set point; returns the
     simulated time passed (whole steps)."""
@@ -358,14 +379,13 @@ def _drive_gripper(world, target: float, config: ExecutionConfig) -> float:
     target) or the timeout; returns the simulated seconds taken.
 
     Each step the set point is the measured drive plus a lead toward ``target`` (never beyond it):
-    ``gripper_lead_fraction`` of the stroke while the drive runs freely, which sets the speed, and
-    from the moment it slows to under half its peak speed (the fingers met something) only
-    ``squeeze_fraction``, which the fingers then press into the object through contact stiffness;
-    when the drive stops the last set point stays. Why not command ``closed`` under the force
-    limit: PyBullet's position motor pushes with its full force for as long as its set point is
-    out of reach, and the xArm's fingers, whose four-bar linkage PyBullet cannot close (each
-    coupled joint has its own motor), then tilt and pinch with their tips: closed that way at the
-    robot's 50 N m, 1 of 12 boxes was lifted, closed this way 12 of 12.
+    the larger of ``gripper_lead_fraction`` and ``squeeze_fraction`` of the stroke while the drive
+    runs freely, which sets the speed, and from the moment it slows to under half its peak speed
+    (the fingers met something) ``squeeze_fraction``, which the fingers then press into the object
+    with; when the drive stops the last set point stays. The squeeze sets the grip: with the xArm's gear-coupled gripper (2.5 N m on the drive) a lead
+    of 3 % of the stroke pressed too softly (0.4-0.9 kg YCB objects slipped out: 0 of 6 cracker box
+    and power drill grasps lifted), from ~25 % the drive pushes at its force limit and they lift
+    (6 of 6); the default, 50 %, is well inside that.
     """
     arm = world.arm
     g = arm.spec.gripper

@@ -12,13 +12,15 @@ Per object and trial, with perfect perception (the sandbox's setting):
    it (:mod:`grasping.validation`; the models are built once for the whole run, their setup is
    timed apart).
 4. **Execution in the world**: the best twin-validated grasp (first valid in score order) and,
-   for agreement, the best-scoring candidate that failed only the physics trial (if any). The arm
-   is reset to the pre-grasp configuration, follows the IK approach path under position control
-   (:meth:`robot.arm.Arm.command`, stepping until each state is reached), closes the gripper
-   under force as the trial did (:func:`grasping.validation.closing_drive`), follows the IK lift
-   path (``lift_height``, 10 cm) and holds ``HOLD_SECONDS``. It **lifts** when the object's z rose
-   by at least ``LIFT_SUCCESS_FRACTION`` of the lift (8 of 10 cm) and it still touches both fingers.
-   The world is restored (``saveState`` / ``restoreState``) after each execution.
+   for agreement, the best-scoring candidate that failed only the physics trial (if any), with the
+   primitives a pick uses (:mod:`robot.execution`, ``config.execution`` when the config has it):
+   the arm is reset to the pre-grasp configuration, the gripper open;
+   :func:`~robot.execution.follow_path` along the IK approach, :func:`~robot.execution.close_gripper`,
+   ``follow_path`` along the IK lift (``lift_height``, 10 cm), :func:`~robot.execution.hold`
+   ``HOLD_SECONDS``. It **lifts** when the object's z rose by at least ``LIFT_SUCCESS_FRACTION``
+   of the lift (8 of 10 cm) and it still touches both fingers; the robot's own judgement
+   (:func:`~robot.execution.gripper_state`) is recorded beside it. The world is restored
+   (``saveState`` / ``restoreState``) after each execution.
 
 Figures: **lift success** = lifted / trials with a valid grasp (and over all trials);
 **twin-world agreement** = executed candidates whose physics verdict in the twin matches the
@@ -37,11 +39,12 @@ from typing import Callable
 import numpy as np
 
 from app.record import write_json_atomic
-from app.sandbox import body_config, resting_pose, sampler_of, validation_config
+from app.sandbox import body_config, execution_config, resting_pose, sampler_of, validation_config
 from grasping.gripper import GripperModel
-from grasping.validation import GraspResult, GraspValidator, closing_drive
+from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, pose_dict, transform_points
 from robot.bodies import make_body
+from robot.execution import ExecutionConfig, close_gripper, follow_path, gripper_state, hold
 from robot.objects import ObjectModel
 from robot.shapes import BUILTIN_SHAPES, visual_mesh
 from robot.twin import Twin
@@ -51,40 +54,37 @@ from robot.world import World
 HOLD_SECONDS = 1.0
 #: the object must rise this fraction of the lift height.
 LIFT_SUCCESS_FRACTION = 0.8
-#: rad, a commanded arm state counts as reached within this (largest joint error) ...
-REACH_TOLERANCE = 0.01
-#: s, ... or after this long.
-REACH_TIMEOUT = 0.5
 CANDIDATES = 64
 UNSEEN_SHAPE = "soup_can"
 
 
-def execute(world: World, name: str, result: GraspResult, gripper: GripperModel, validation_cfg,
-            hold_seconds: float = HOLD_SECONDS) -> dict:
-    """Execute a validated grasp on the world's object ``name``; the world is restored afterwards.
+def execute(world: World, name: str, result: GraspResult, lift_height: float,
+            exec_cfg: ExecutionConfig = ExecutionConfig(), hold_seconds: float = HOLD_SECONDS) -> dict:
+    """Execute a validated grasp on the world's object ``name`` with :mod:`robot.execution`'s
+    primitives, as a pick does; the world is restored afterwards.
 
-    Returns {"lifted": bool, "rise": m, "touching": [bool, bool], "offset_tcp": (3,) object origin
-    in the TCP frame after the hold, m}.
+    The arm is reset to the pre-grasp configuration, the gripper open; :func:`follow_path` along
+    the IK approach, :func:`close_gripper`, :func:`follow_path` along the IK lift (contacts with the
+    object expected throughout), :func:`hold` ``hold_seconds``. Returns {"lifted": bool, "rise": m,
+    "touching": [bool, bool], "holding": the robot's own judgement after the close and after the
+    hold, "offset_tcp": (3,) object origin in the TCP frame after the hold, m, "approach", "lift":
+    the motions' reasons ("" when they succeeded)}.
     """
     arm, client = world.arm, world.client
-    dt = world.config.world.time_step
     g = arm.spec.gripper
-    force = validation_cfg.grip_force or g.force
     body = world.objects[name].body
-    fingers = [arm.link_index[f] for f in gripper.finger_links]
+    fingers = [arm.link_index[f] for f in GripperModel.for_robot(arm.spec.name).finger_links]
     state = client.saveState()
     try:
         arm.reset(result.q_pregrasp, g.open)
         arm.command(result.q_pregrasp)
-        arm.command_gripper(g.open, force)
+        arm.command_gripper(g.open, exec_cfg.gripper_force or g.force)
         z0 = world.object_pose(name)[2, 3]
-        for q in result.approach[1:]:
-            _drive_to(world, q, dt)
-        arm.command_gripper(closing_drive(gripper, result.grasp, validation_cfg), force)
-        world.step(max(1, round(validation_cfg.close_time / dt)))
-        for q in result.lift_path[1:]:
-            _drive_to(world, q, dt)
-        world.step(max(1, round(hold_seconds / dt)))
+        approach = follow_path(world, result.approach, exec_cfg, ignore_bodies=(body,))
+        closed = close_gripper(world, exec_cfg)
+        lift = follow_path(world, result.lift_path, exec_cfg, ignore_bodies=(body,))
+        hold(world, hold_seconds)
+        after = gripper_state(world, exec_cfg)
         T_obj = world.object_pose(name)
         rise = float(T_obj[2, 3] - z0)
         touching = [bool(client.getContactPoints(bodyA=arm.body, bodyB=body, linkIndexA=f)) for f in fingers]
@@ -94,18 +94,12 @@ def execute(world: World, name: str, result: GraspResult, gripper: GripperModel,
         client.restoreState(stateId=state)
         client.removeState(state)
         arm.command(arm.q())  # PyBullet's state holds no motor targets: hold what was restored
-        arm.command_gripper(g.open, force)
-    lifted = rise >= LIFT_SUCCESS_FRACTION * validation_cfg.lift_height and all(touching)
-    return {"lifted": bool(lifted), "rise": rise, "touching": touching, "offset_tcp": offset.tolist()}
-
-
-def _drive_to(world: World, q: np.ndarray, dt: float) -> None:
-    arm = world.arm
-    arm.command(q)
-    for _ in range(max(1, int(REACH_TIMEOUT / dt))):
-        world.step(1)
-        if np.abs(arm.q() - q).max() < REACH_TOLERANCE:
-            break
+        arm.command_gripper(g.open, exec_cfg.gripper_force or g.force)
+    lifted = rise >= LIFT_SUCCESS_FRACTION * lift_height and all(touching)
+    return {"lifted": bool(lifted), "rise": rise, "touching": touching,
+            "holding": [closed.holding and closed.holding_body == body, after.holding and after.holding_body == body],
+            "fraction_closed": closed.fraction_closed, "offset_tcp": offset.tolist(),
+            "approach": approach.reason, "lift": lift.reason}
 
 
 def _stats(values: list[float]) -> dict:
@@ -146,7 +140,7 @@ def _trial(world: World, twin: Twin, validator: GraspValidator, model: ObjectMod
         for role, r in (("best", best), ("physics_failed", foil)):
             if r is None:
                 continue
-            outcome = execute(world, name, r, validator.gripper, validator.config)
+            outcome = execute(world, name, r, validator.config.lift_height, validator.execution)
             row["executions"].append({"role": role, "twin_physics": bool(r.checks["physics"]),
                                       "reason": r.reason, "score": r.grasp.score, **outcome})
         row["lifted"] = None if best is None else row["executions"][0]["lifted"]
@@ -185,7 +179,7 @@ def run(config, models: list[ObjectModel], *, trials: int, seed: int, out: Path,
     rows = []
     with World(config) as world, Twin(config) as twin:
         validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, validation_config(config),
-                                   GripperModel.for_robot(twin.arm.spec.name))
+                                   GripperModel.for_robot(twin.arm.spec.name), execution_config(config))
         progress(f"validator models built in {validator.setup_seconds:.2f} s")
         for i, model in enumerate(models):
             for t in range(trials):

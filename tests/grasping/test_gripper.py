@@ -133,3 +133,21 @@ def test_bad_arguments_name_the_value(xarm):
         xarm.in_collision(np.eye(3), None)
     with pytest.raises(ValueError, match="finger_links"):
         GripperModel(xarm.spec, finger_links=("left_finger", "nope"))
+
+
+def test_tip_advance_is_measured_from_the_linkage(xarm, panda):
+    adv = np.array(xarm.tip_advance())
+    assert np.all(np.diff(adv[:, 0]) > 0)
+    assert adv[-1, 0] == pytest.approx(xarm.max_opening) and adv[-1, 1] == pytest.approx(0.0, abs=1e-9)
+    p = xarm.params()
+    assert p.tip_advance == xarm.tip_advance()
+    # the xArm's parallelogram swings the fingertips forward as it closes: at closed by tip_z_closed - tip_z,
+    # ~12 mm at a 30 mm opening, and the finger meshes' furthest point agrees at any opening
+    assert p.advance(xarm.min_opening) == pytest.approx(xarm.tip_z_closed - xarm.tip_z, abs=1e-6)
+    assert 0.010 < p.advance(0.03) < 0.015
+    for w in (0.02, 0.045, 0.07):
+        d = xarm.drive_for_opening(w)
+        tip = min(xarm._link_vertices(f, d)[:, 2].max() for f in xarm.finger_links)
+        assert tip == pytest.approx(xarm.tip_z + p.advance(w), abs=1.5e-3)
+    # the Panda's fingers are prismatic: they do not move forward
+    assert np.allclose(np.array(panda.tip_advance())[:, 1], 0.0, atol=1e-6)

@@ -304,3 +304,39 @@ def test_antipodal_on_ycb_true_meshes(ycb_dir, obj):
     grasps = sample_antipodal(mesh, AntipodalConfig(), GRIPPER, rng=np.random.default_rng(0), table_height=TABLE)
     assert len(grasps) >= 10
     _check_common(mesh, grasps)
+
+
+def test_antipodal_keeps_the_closed_fingertips_off_the_table():
+    """A low bar (a hammer handle, 3 cm wide, 2.6 cm high): the xArm's fingertips swing ~13 mm
+    forward as it closes on 3 cm, so top-down grasps back the TCP off; closed to the grasp width
+    (FCL, the measured gripper) no finger touches the table, and the contacts stay on the pads."""
+    from grasping.gripper import GripperModel
+    from robot.collision import CollisionScene
+    hand = GripperModel.for_robot("xarm6")
+    g = hand.params()
+    bar = _on_table(trimesh.creation.box(extents=[0.03, 0.20, 0.026]))
+    grasps = sample_antipodal(bar, AntipodalConfig(), g, rng=np.random.default_rng(0), table_height=TABLE)
+    top_down = [gr for gr in grasps if gr.approach[2] < -0.95 and abs(gr.closing_axis[0]) > 0.9]
+    assert len(top_down) >= 5
+    table = CollisionScene(0.0)
+    T = np.eye(4)
+    T[:3, 3] = [XY[0], XY[1], TABLE - 0.05]
+    table.add_box("table", T, [0.5, 0.5, 0.05])
+    for gr in grasps:
+        drive = hand.drive_for_opening(gr.width)
+        assert not hand.in_collision(gr.T_world_tcp, table, drive=drive), hand.contacts(gr.T_world_tcp, table, drive=drive)
+        ahead = (gr.contacts - gr.position) @ gr.approach
+        assert np.all(ahead <= g.finger_depth / 2 + g.advance(gr.width) + 1e-9)
+    # without the advance (a gripper whose fingertips do not move) the same bar's grasps sit lower
+    flat = sample_antipodal(bar, AntipodalConfig(), GripperParams(**{**g.__dict__, "tip_advance": ()}),
+                            rng=np.random.default_rng(0), table_height=TABLE)
+    assert min(gr.position[2] for gr in flat) < min(gr.position[2] for gr in top_down) - 0.005
+
+
+def test_gripper_params_tip_advance_is_checked_and_interpolated():
+    g = GripperParams(tip_advance=((0.01, 0.012), (0.05, 0.008), (0.08, 0.0)))
+    assert g.advance(0.03) == pytest.approx(0.010)
+    assert g.advance(0.0) == pytest.approx(0.012) and g.advance(0.2) == pytest.approx(0.0)
+    assert np.all(GripperParams().advance(np.array([0.01, 0.05])) == 0.0)
+    with pytest.raises(ValueError, match="tip_advance"):
+        GripperParams(tip_advance=((0.05, 0.01), (0.01, 0.0)))

@@ -183,3 +183,22 @@ def test_unknown_target_is_named(twin, validator, candidates):
         validator.validate(candidates[:1], twin, "nope")
     with pytest.raises(ValueError, match="physics_trials"):
         ValidationConfig(physics_trials=-1)
+
+
+def test_trial_mass_is_scaled_then_clipped(twin, can, results, validator):
+    cfg = validator.config
+    assert validator.trial_mass(0.05) == pytest.approx(cfg.trial_mass_min)
+    assert validator.trial_mass(0.2) == pytest.approx(min(cfg.trial_mass_scale * 0.2, cfg.trial_mass_max))
+    assert validator.trial_mass(5.0) == pytest.approx(cfg.trial_mass_max)
+    assert GraspValidator.for_twin(twin, ValidationConfig(trial_mass_max=0.0)).trial_mass(5.0) == pytest.approx(
+        cfg.trial_mass_scale * 5.0)
+    # the trials ran with that mass and closed the gripper as execution does (on the can: short of closed)
+    tried = [r for r in results if r.checks["physics"] is not None]
+    mass = twin.client.getDynamicsInfo(twin.body_id(can[0]), -1)[0]
+    for r in tried:
+        assert r.info["physics"]["mass"] == pytest.approx(validator.trial_mass(mass))
+    held = [r for r in tried if r.checks["physics"]]
+    assert held and all(0.0 < r.info["physics"]["fraction_closed"] < 0.5 for r in held)
+    assert results.physics_trials <= CONFIG.physics_trials
+    if CONFIG.physics_stop_after:
+        assert len(held) <= CONFIG.physics_stop_after

@@ -12,8 +12,8 @@ import pytest
 from app.config import Config
 from perception.transforms import pose_to_matrix
 from robot.arm import top_down
-from robot.execution import (ExecutionConfig, close_gripper, execute_trajectory, gripper_state, hold, move_to,
-                             open_gripper)
+from robot.execution import (ExecutionConfig, close_gripper, execute_trajectory, follow_path, gripper_state, hold,
+                             move_to, open_gripper)
 from robot.objects import ObjectModel
 from robot.planning import time_parameterize
 from robot.twin import Twin
@@ -178,3 +178,41 @@ def test_config_fields_document_units_and_bounds():
         lo, hi, v = f.metadata["lo"], f.metadata["hi"], f.default
         if not isinstance(v, bool):
             assert (lo is None or v >= lo) and (hi is None or v <= hi), f.name
+
+
+def test_follow_path_runs_a_dense_path_to_its_end():
+    with world_for("xarm6") as world:
+        arm = world.arm
+        path = arm.spec.home + np.linspace(0, 1, 12)[:, None] * np.array([0.1, 0.1, -0.1, 0.05, 0.05, 0.1])
+        r = follow_path(world, path, ExecutionConfig())
+        assert r.success, r.reason
+        assert np.max(np.abs(arm.q() - path[-1])) <= ExecutionConfig().goal_tolerance_rad
+        assert r.max_tracking_error_rad < 0.01
+        back = follow_path(world, path[::-1], ExecutionConfig(path_blend_rad=0.0))  # resting at every state
+        assert back.success and back.duration_s > r.duration_s
+        with pytest.raises(ValueError, match="follow_path"):
+            follow_path(world, path[:, :3])
+
+
+@pytest.mark.parametrize("squeeze, lifts", [(ExecutionConfig().squeeze_fraction, True), (0.03, False)])
+def test_the_squeeze_holds_a_heavy_box(tmp_path, squeeze, lifts):
+    """The gear-coupled xArm gripper (2.5 N m on its drive) lifts a 0.4 kg box (friction 0.5 on
+    0.5) when the squeeze leads the drive by the default fraction of the stroke (the drive pushes at
+    its force limit); a 3 % lead presses too softly and the box slips out."""
+    with world_for("xarm6") as world:
+        arm, h = world.arm, world.scene.table_height
+        model = box_model(tmp_path)
+        model.urdf.write_text(model.urdf.read_text().replace('<mass value="0.2"/>', '<mass value="0.4"/>').replace(
+            "<inertial>", '<contact><lateral_friction value="0.5"/></contact><inertial>'))
+        box = world.add_object(model, pose_to_matrix([*BOX_XY, h + BOX[2] / 2], [0, 0, 0, 1]))
+        world.settle(0.5, 0.005)
+        z0 = world.object_pose("box")[2, 3]
+        q_pre, q_grasp, q_lift = grasp_configurations(arm, *BOX_XY, h + BOX[2] - 0.02)
+        cfg = ExecutionConfig(squeeze_fraction=squeeze)
+        move_to(world, q_pre, cfg)
+        move_to(world, q_grasp, cfg, ignore_bodies=[box.body])
+        grip = close_gripper(world, cfg)
+        assert grip.holding, grip
+        move_to(world, q_lift, cfg, ignore_bodies=[box.body])
+        hold(world, 0.5)
+        assert (world.object_pose("box")[2, 3] - z0 >= 0.08) == lifts
