@@ -370,6 +370,7 @@ run:
   carry_margin: 0.02              # m, clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)
   place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
   max_extra_lift: 0.15            # m, when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer
+  release_height: 0.015           # m, the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)
   release_rise: 0.08              # m, after the release the hand rises straight up this far before it turns home
   place_yaws: 8                   # hand turns about the vertical tried over the bin (per half turn)
   match_distance: 0.05            # m, a newly perceived object within this (horizontally) of an earlier one is the same object

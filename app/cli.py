@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sb)
     sb.set_defaults(func=cmd_sandbox)
 
+    from app import replay
+    replay.add_parser(sub)
+
     bench = sub.add_parser("bench", help="benchmarks that print the paper's tables and write JSON",
                            description="Benchmarks measured against the simulator's truth.", epilog=EPILOG)
     bsub = bench.add_subparsers(dest="bench", required=True, metavar="BENCH")

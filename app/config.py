@@ -224,18 +224,35 @@ def load_config(path: Path | None = None, overrides: list[str] | None = None,
         except ConfigError as e:
             raise ConfigError(f"{src}: {e}") from None
     for item in overrides or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        key, value = parse_override(item)
         try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError:
-            value = raw
-        try:
-            _set_path(data, key.strip(), value)
+            _set_path(data, key, value)
         except ConfigError as e:
             raise ConfigError(f"--set {item!r}: {e}") from None
     return _build(Config, data, "")
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``"section.key=value"`` (the value YAML, else the plain string) -> (key path, value)."""
+    key, sep, raw = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {item!r}: expected section.key=value")
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def apply_overrides(config: "Config", overrides: list[str] | None) -> "Config":
+    """``config`` with ``--set`` style overrides applied and validated."""
+    for item in overrides or []:
+        key, value = parse_override(item)
+        try:
+            config = config.replace({key: value})
+        except ConfigError as e:
+            raise ConfigError(f"--set {item!r}: {e}") from None
+    return config
 
 
 def _merge(dst: dict, src: Mapping, prefix: str) -> None:

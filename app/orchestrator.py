@@ -7,12 +7,12 @@
    (:func:`perception.segmentation.prompt.select`); every registered object, target or not,
    becomes a twin body (:func:`robot.bodies.make_body`) so that grasps and motions avoid it.
 2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
-   attempts, not tried since the scene last changed, and not *blocked* (another body rests on it:
-   overlapping footprints, its bottom at or above this one's top less 1 cm); the most
-   free-standing first (largest horizontal gap to its nearest neighbour). An attempt that fails
-   without moving anything (no valid grasp, no plan) leaves the scene as it was, so that object
-   waits until something changed; when every remaining target has failed so, the runner looks
-   again (a new frame, perceived anew) and retries.
+   attempts, not yet attempted on its current perception, and not *blocked* (another body rests
+   on it: overlapping footprints, its bottom at or above this one's top less 1 cm); the most
+   free-standing first (largest horizontal gap to its nearest neighbour). A failed object waits
+   while others are tried; when every remaining target has been tried, the runner looks again (a
+   new frame, perceived anew: new object ids, so each object folder records one attempt) and
+   retries.
 3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
    against the twin, steps executed in the world, the gripper observed).
 4. **observe**: a new frame after anything moved. After a claimed placement, when nothing else in
@@ -60,7 +60,7 @@ import numpy as np
 
 from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
-from app.record import SessionWriter, frame_id, object_id
+from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
 from grasping.validation import GraspValidator
@@ -91,6 +91,7 @@ class RunConfig:
     carry_margin: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)"))
     place_clearance: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "the carried object's lowest point above the bin's rim at release"))
     max_extra_lift: float = field(default=0.15, metadata=spec("m", 0.0, 0.5, "when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer"))
+    release_height: float = field(default=0.015, metadata=spec("m", 0.0, 0.5, "the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)"))
     release_rise: float = field(default=0.08, metadata=spec("m", 0.0, 0.5, "after the release the hand rises straight up this far before it turns home"))
     place_yaws: int = field(default=8, metadata=spec("", 1, 90, "hand turns about the vertical tried over the bin (per half turn)"))
     match_distance: float = field(default=0.05, metadata=spec("m", 0.001, 1.0, "a newly perceived object within this (horizontally) of an earlier one is the same object"))
@@ -173,7 +174,7 @@ class Runner:
         self.n_frames = 0
         self.sequence = 0
         self.frame = None
-        self.tried: set[int] = set()  # tracks attempted since the last perception
+        self.attempted: set[str] = set()  # object ids (perceptions) attempted: each at most once
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
         self.frame_cost_ms: dict[str, dict] = {}  # per object id: its share of perception and bodies
@@ -187,7 +188,7 @@ class Runner:
         if not vcfg.physics_stop_after:  # a pick needs grasp_options valid grasps, not all of them
             vcfg = dataclasses.replace(vcfg, physics_stop_after=self.rc.grasp_options)
         self.validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, vcfg,
-                                        GripperModel.for_robot(twin.arm.spec.name))
+                                        GripperModel.for_robot(twin.arm.spec.name), execution=config.execution)
         self.planner = MotionPlanner(twin, config.planning, config.collision)
         self.setup_s = time.perf_counter() - t
 
@@ -213,7 +214,8 @@ class Runner:
         for tr in self.tracks:
             tr.object_id = None
         t0 = time.perf_counter()
-        result = perceive(self.frame, self.config, "", seed=int(self.rng.integers(2**31)),
+        seed = int(self.rng.integers(2**31))
+        result = perceive(self.frame, self.config, "", seed=seed,
                           truth=self.render.body,
                           exclude_ids=set(self.world.static_ids.values()) | {self.world.arm.body})
         perception_ms = 1000 * (time.perf_counter() - t0)
@@ -266,7 +268,7 @@ class Runner:
         for oid in ids:
             p = self.perceived[oid]
             record_perceived(self.rec, oid, self.fid, p, track=tracks[oid], target=self.tracks[tracks[oid]].target,
-                             body_from=self.body_from.get(oid))
+                             body_from=self.body_from.get(oid), seed=seed)
             self.rec.event("perception", "object", object=oid, frame=self.fid, ok=p.ok, reason=p.reason,
                            label=p.detection.label, track=tracks[oid])
         self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids})
@@ -324,7 +326,7 @@ class Runner:
     def candidates(self) -> list[Track]:
         limit = self.rc.max_attempts_per_object
         out = [t for t in self.tracks if t.target and not (t.placed or t.gone) and t.attempts < limit
-               and t.id not in self.tried]
+               and t.object_id not in self.attempted]
         base = self.world.arm.T_world_base[:2, 3]
 
         def key(t: Track):
@@ -352,6 +354,11 @@ class Runner:
         name, sampler_fn, scfg = (self.config.grasping.sampler, SAMPLERS[self.config.grasping.sampler],
                                   getattr(self.config.grasping, self.config.grasping.sampler))
         mesh = self.perceived[oid].registered.mesh
+        # the physics state the attempt starts from: replay --verify re-executes the steps from it.
+        # The world continues from the restored state too (not from its own contact history, which
+        # the saved state lacks), so that the attempt is a function of what was saved.
+        state_path = self.world.save_state(self.rec.object_dir(oid) / WORLD_STATE)
+        self.world.restore_state(state_path)
         try:
             res = attempt(self.world, self.twin, oid, planner=self.planner, validator=self.validator,
                           sampler=sampler_fn, sampler_config=scfg, mesh_world=mesh, run_config=self.rc,
@@ -362,8 +369,11 @@ class Runner:
             res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
         for k, v in res.timings_ms.items():
             self._stage(k, v)
+        if not res.steps:
+            state_path.unlink(missing_ok=True)  # nothing moved: the next attempt's state serves
         if res.steps:  # the robot moved: look at the scene (the twin is updated by observe())
             self.capture()
+            res.frame_after = self.fid
             res.bin_change_px = self._bin_change()
             if res.dropped_in_transfer and res.bin_change_px >= self.rc.change_min_pixels:
                 res.placed = True
@@ -410,9 +420,10 @@ class Runner:
             "timings_ms": {k: res.timings_ms.get(k, 0.0) for k in ("sampling", "validation")}})
         if res.steps:
             rec.write_object_json(oid, "trajectory.json", {
-                "sequence": seq, "robot": self.world.arm.spec.name,
+                "sequence": seq, "robot": self.world.arm.spec.name, "world_state": WORLD_STATE,
+                "frame_after": res.frame_after,
                 "joint_names": list(self.world.arm.spec.arm_joints),
-                "q_start": res.q_start, "gripper_start": res.gripper_start,
+                "q_start": res.q_start, "gripper_start": res.gripper_start, "gripper_command": res.gripper_command,
                 "steps": steps_to_record(res.steps, res.outcomes), "planned": res.planned,
                 "motion_s": res.motion_s})
         rec.write_object_json(oid, "outcome.json", {
@@ -498,8 +509,7 @@ class Runner:
             cands = self.candidates()
             ready = [t for t in cands if t.object_id is not None]
             if not cands:
-                if self.tried and self._retry_left():  # all failed here without moving: look again
-                    self.tried.clear()
+                if self._retry_left():  # what is left failed on this perception: look again
                     self.capture()
                     self.perceive_all()
                     continue
@@ -514,11 +524,10 @@ class Runner:
                 self.perceive_all()
                 continue
             track = ready[0]
-            self.tried.add(track.id)
+            self.attempted.add(track.object_id)
             res = self.attempt(track)
             self.rec.write_summary(self.summary("running"))
-            if res.steps:  # the scene changed: what failed before may work now
-                self.tried.clear()
+            if res.steps:
                 self.observe(track, res)
         else:
             self.rec.event("pick", "end", reason="attempt or frame limit reached",

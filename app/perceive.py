@@ -28,6 +28,13 @@ class PerceivedObject:
     registered: RegisteredMesh | None = None
     timings_ms: dict = field(default_factory=dict)
     reason: str = ""
+    stage_info: dict = field(default_factory=dict)  # stage -> {"timings_ms": {sub-stage: ms}, "gpu_peak_mb": {...}}
+
+    @property
+    def gpu_peak_mb(self) -> float:
+        """Largest CUDA peak allocation of any stage (MiB; 0 on the CPU or for CPU backends)."""
+        return max((float(v) for info in self.stage_info.values() for v in info.get("gpu_peak_mb", {}).values()),
+                   default=0.0)
 
     @property
     def ok(self) -> bool:
@@ -68,22 +75,38 @@ def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np
     seg = SEGMENTERS[name](frame, prompt, params, workspace=workspace_bounds(config), truth=truth,
                            exclude_ids=exclude_ids or set())
     seg_ms = 1000 * (time.perf_counter() - t0)
-    objects = [perceive_detection(frame, d, config, seed=seed, table_plane=seg.table_plane, segmentation_ms=seg_ms)
+    seg_info = {"timings_ms": dict(seg.timings_ms), "gpu_peak_mb": dict(getattr(seg, "gpu_peak_mb", {}) or {})}
+    load_ms = float(seg.timings_ms.get("load", 0.0))
+    objects = [perceive_detection(frame, d, config, seed=seed, table_plane=seg.table_plane,
+                                  segmentation_ms=seg_ms - load_ms, segmentation_info=seg_info)
                for d in seg.detections]
     return PerceptionResult(objects, seg.message, seg_ms)
 
 
 def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int = 0, table_plane=None,
-                       segmentation_ms: float = 0.0) -> PerceivedObject:
-    """Depth, generation and registration for one detection; failures are kept with their reason."""
+                       segmentation_ms: float = 0.0, segmentation_info: dict | None = None) -> PerceivedObject:
+    """Depth, generation and registration for one detection; failures are kept with their reason.
+
+    A model backend's one-off weight loading (its ``info["timings_ms"]["load"]``) is taken out of
+    its stage's time and kept in ``stage_info``, so that Table I times the inference."""
     out = PerceivedObject(detection, timings_ms={"segmentation": segmentation_ms})
+    if segmentation_info:
+        out.stage_info["segmentation"] = segmentation_info
 
     def timed(stage, fn, *args, **kw):
         t = time.perf_counter()
+        result = None
         try:
-            return fn(*args, **kw)
+            result = fn(*args, **kw)
+            return result
         finally:
-            out.timings_ms[stage] = 1000 * (time.perf_counter() - t)
+            ms = 1000 * (time.perf_counter() - t)
+            info = getattr(result, "info", None)
+            if isinstance(info, dict) and isinstance(info.get("timings_ms"), dict):
+                out.stage_info[stage] = {"timings_ms": dict(info["timings_ms"]),
+                                         "gpu_peak_mb": dict(info.get("gpu_peak_mb") or info.get("peak_gpu_mb") or {})}
+                ms -= float(info["timings_ms"].get("load", 0.0))
+            out.timings_ms[stage] = ms
 
     try:
         # the whole depth section: a backend takes its own subsection and the shared alignment
@@ -115,7 +138,7 @@ def record_perceived(rec, object_id: str, frame_id: str, p: PerceivedObject, **e
             "detection": d.to_dict(), "oracle": d.source == "oracle",
             "generation": None if p.generated is None else {"method": p.generated.method, "frame": p.generated.frame},
             "registration": None if p.registered is None else p.registered.to_dict(),
-            "ok": p.ok, "reason": p.reason, **extra}
+            "ok": p.ok, "reason": p.reason, "stage_info": p.stage_info, "gpu_peak_mb": p.gpu_peak_mb, **extra}
     rec.write_mask(object_id, d.mask)
     if p.registered is not None:
         path = rec.object_dir(object_id) / "mesh_world.obj"

@@ -17,9 +17,11 @@ Order of an attempt (:func:`attempt`):
    configuration over the bin (:func:`place_configuration`: the hand's orientation at the grasp
    turned about the vertical so the carried footprint fits the bin best, the carried mesh's lowest
    point ``place_clearance`` above the rim), planned with the object attached; the gripper's
-   state observed again on arrival (a drop during transfer); **open** (release); **rise** —
-   straight up ``release_rise`` clear of what lies in the bin; **home** — planned back with nothing
-   attached.
+   state observed again on arrival (a drop during transfer); **lower_into_bin** — straight down
+   until the carried mesh is ``release_height`` above the bin's floor or a state would meet the
+   walls (the object is put down, not dropped: a short, repeatable fall); **open** (release);
+   **rise** — straight back up and ``release_rise`` more, clear of what lies in the bin; **home** —
+   planned back with nothing attached.
 
 Every executed step is kept (:class:`robot.steps.Step` with its outcome) for the record and for
 ``replay --verify``. A planning failure before anything moved leaves the world untouched.
@@ -45,7 +47,7 @@ from robot.planning import Trajectory, time_parameterize
 from robot.steps import Step, StepOutcome, execute_step
 
 #: Steps during which a robot contact with a body it does not hold counts as a collision.
-FREE_MOTION_STEPS = ("to_pregrasp", "transfer", "rise", "home")
+FREE_MOTION_STEPS = ("to_pregrasp", "transfer", "lower_into_bin", "rise", "home")
 
 
 @dataclass
@@ -157,6 +159,8 @@ class AttemptResult:
     gripper_start: float = 0.0
     dropped_in_transfer: bool = False
     bin_change_px: int | None = None  # set by the orchestrator from the frame after the attempt
+    frame_after: str | None = None  # the frame the orchestrator captured after it
+    gripper_command: tuple | None = None  # the gripper's set point (drive, force) when it began
     notes: list = field(default_factory=list)
 
     @property
@@ -228,6 +232,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     out = AttemptResult()
     arm, spec = world.arm, world.arm.spec
     out.q_start = arm.q()
+    out.gripper_command = arm.gripper_command
     out.gripper_start = float(gripper_state(world, execution_config).drive)
     home = spec.home.copy()
     timings = out.timings_ms
@@ -370,9 +375,18 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         run(Step.gripper("open"))
         go_home(exclude=(target,))
         return out
+    # down into the bin, so it is put down rather than dropped (a short, repeatable fall)
+    q_above = arm.q()
+    z_low = _lowest_point(validator, q_above, attach)
+    floor = (twin.scene.T_world_bin @ np.array([0.0, 0.0, 0.0, 1.0]))[2]
+    down = descent_into_bin(planner, validator, twin, q_above, target=target, attach=attach, drive=state.drive,
+                            depth=z_low - floor - run_config.release_height)
+    if down is not None:
+        o = run(Step.arm("lower_into_bin", straight(down, spec, scale, blend), carrying=target))
     run(Step.gripper("open"))
-    out.placed = True  # released over the bin, holding it until then
-    rise = _straight_up(validator, arm.q(), run_config.release_rise)
+    out.placed = True  # released in the bin, holding it until then
+    rise = _straight_up(validator, arm.q(), run_config.release_rise + (0.0 if down is None else
+                                                                        float(z_low - _lowest_point(validator, arm.q(), attach))))
     if rise is not None:  # up and away from what lies in the bin before turning home
         run(Step.arm("rise", straight(rise, spec, scale, blend)))
     go_home(exclude=(target,))
@@ -382,11 +396,12 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
 
 def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: float = 0.02) -> np.ndarray | None:
-    """IK'd joint path (k, n) moving the TCP straight up by ``height`` (m) from ``q``, or None."""
-    if height <= 0:
+    """IK'd joint path (k, n) moving the TCP straight up by ``height`` (m; negative: down) from
+    ``q``, or None where the IK fails or would jump."""
+    if height == 0:
         return None
     T0 = validator.ik.tcp(np.asarray(q, float)[None])[0]
-    n = max(1, int(np.ceil(height / step)))
+    n = max(1, int(np.ceil(abs(height) / step)))
     path = [np.asarray(q, float)]
     cfg = validator.config
     for k in range(1, n + 1):
@@ -401,8 +416,30 @@ def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: 
     return np.array(path)
 
 
+def descent_into_bin(planner: MotionPlanner, validator: GraspValidator, twin, q_above: np.ndarray, *,
+                     target: str, attach, drive: float, depth: float) -> np.ndarray | None:
+    """The straight descent (k, n) from ``q_above`` down by at most ``depth`` (m), cut before its
+    first state in collision (the bin's walls or floor, with the carried object; planning margin),
+    or None when not even a 1 cm descent is free."""
+    if depth <= 0.01:
+        return None
+    path = _straight_up(validator, q_above, -depth, step=0.01)
+    if path is None:
+        return None
+    ok = planner.valid_with(twin, path[1:], exclude=(target,), drive=drive, attach=attach)
+    k = len(ok) if ok.all() else int(np.argmin(ok))  # states before the first invalid one
+    return path[:k + 1] if k >= 1 else None
+
+
+def _lowest_point(validator: GraspValidator, q: np.ndarray, attach) -> float:
+    """World z (m) of the carried mesh's lowest vertex with the arm at ``q``."""
+    _, mesh, T_tcp_obj = attach
+    T = validator.ik.tcp(np.asarray(q, float)[None])[0] @ T_tcp_obj
+    return float(transform_points(T, np.asarray(mesh.vertices))[:, 2].min())
+
+
 def _why(results) -> str:
-    """The most common rejection reasons, shortened."""
+    """The rejection counts by the first check that failed ("untried": physics trial not run)."""
     counts: dict[str, int] = {}
     for r in results:
         key = next((c for c in ("collision", "reachable", "physics") if r.checks[c] is False), "untried")

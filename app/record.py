@@ -53,6 +53,11 @@ class RecordError(Exception):
     """A session record could not be written or read; the message names the file."""
 
 
+#: A world's physics state (PyBullet ``saveBullet``): ``objects/<id>/world.bullet`` when the attempt
+#: on that object began (written by the runner), or ``world.bullet`` in the session folder.
+WORLD_STATE = "world.bullet"
+
+
 def frame_id(i: int) -> str:
     """Return the id of frame ``i``: ``"000"``, ``"001"``, ..."""
     return f"{int(i):03d}"

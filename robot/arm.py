@@ -120,6 +120,9 @@ class Arm:
         while self.ik_index >= 0 and joints_by_index(client, self.body)[self.ik_index][2] == pybullet.JOINT_FIXED:
             self.ik_index = joints_by_index(client, self.body)[self.ik_index][16]
         self.gripper_indices = [(joints[n][0], m) for n, m in spec.gripper.joints.items()]
+        #: the last (drive value, force) commanded to the gripper, None before any: a motor's set
+        #: point is not part of PyBullet's saved state, so a replay from a saved state sets it again
+        self.gripper_command: tuple[float, float] | None = None
         if spec.gripper.coupling == "gear":
             self._couple_gripper()
         self.reset(spec.home, spec.gripper.open)
@@ -167,6 +170,7 @@ class Arm:
         """Drive the gripper toward ``value``: every coupled joint to ``value`` × its multiplier
         (PyBullet ignores <mimic>), or only the drive joint when gear constraints couple them."""
         f = self.spec.gripper.force if force is None else force
+        self.gripper_command = (float(value), float(f))
         pairs = self.gripper_indices[:1] if self.spec.gripper.coupling == "gear" else self.gripper_indices
         self.client.setJointMotorControlArray(self.body, [j for j, _ in pairs], pybullet.POSITION_CONTROL,
                                               targetPositions=[m * value for _, m in pairs],

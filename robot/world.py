@@ -67,6 +67,8 @@ class Simulation:
         self.client = connect(gui)
         self.client.setGravity(0, 0, config.world.gravity)
         self.client.setTimeStep(config.world.time_step)
+        # the same contacts in the same order from the same state: a saved world replays exactly
+        self.client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
         self.scene = build_static_scene(config.world)
         self.static_ids = load_static_scene(self.client, self.scene)
         self.arm = mount_arm(self.client, config, self.scene.table_height)
@@ -75,6 +77,22 @@ class Simulation:
         if self.client is not None:
             self.client.disconnect()
             self.client = None
+
+    def save_state(self, path: Path) -> Path:
+        """Write the whole physics state (poses, velocities, contacts) to ``path`` (PyBullet's
+        ``saveBullet``, via a temporary name); :meth:`restore_state` in a simulation holding the
+        same bodies, created in the same order, puts it back."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        self.client.saveBullet(str(tmp))
+        os.replace(tmp, path)
+        return path
+
+    def restore_state(self, path: Path) -> None:
+        """Restore a state written by :meth:`save_state`."""
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{path}: no saved world state")
+        self.client.restoreState(fileName=str(path))
 
     def link_frame_pose(self, body: int) -> np.ndarray:
         """(4, 4) world pose of a body's URDF base-link frame: PyBullet reports the centre-of-mass

@@ -65,6 +65,7 @@ def evaluate_scene(world: World, render, result, frame_id_: str) -> list[dict]:
         used.add(best)
         p = result.objects[best]
         row.update({"detected": True, "ok": p.ok, "reason": p.reason, "timings_ms": p.timings_ms,
+                    "gpu_peak_mb": p.gpu_peak_mb,
                     "method": p.generated.method if p.generated else None})
         if p.registered is not None:
             true = obj.model.true_mesh()
@@ -153,8 +154,9 @@ def hard_cases(config, models: list[ObjectModel], *, trials: int, seed: int, out
 def _stats(values) -> dict:
     v = np.asarray([x for x in values if x is not None], float)
     if len(v) == 0:
-        return {"mean": None, "std": None, "median": None, "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)), "n": int(len(v))}
+        return {"mean": None, "std": None, "median": None, "max": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)), "max": float(v.max()),
+            "n": int(len(v))}
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -170,8 +172,14 @@ def summarise(rows: list[dict]) -> dict:
         out["detected_rate"] = float(np.mean([r["detected"] for r in rs]))
         out["ok_rate"] = float(np.mean([r["ok"] for r in rs]))
         out["peak_mb"] = _stats([r.get("peak_mb") for r in rs])
+        out["gpu_peak_mb"] = _stats([r.get("gpu_peak_mb") for r in rs])
         return out
     return {"per_object": {k: block(v) for k, v in sorted(by_obj.items())}, "mean": block(rows), "n": len(rows)}
+
+
+def _gpu(s: dict) -> str:
+    """The largest CUDA peak over the rows, or — when nothing ran on a GPU."""
+    return "—" if not s["mean"] else f"{s['max']:.0f}"
 
 
 def _fmt(s: dict, digits: int = 1) -> str:
@@ -189,11 +197,12 @@ def format_tables(summary: dict, title: str) -> str:
         lines.append(f"{name:22s}" + "".join(f"{_fmt(b[f'{s}_ms']):>18s}" for s in (*STAGES, "total")))
     lines.append("Table II — accuracy against the truth, component time and memory")
     lines.append(f"{'object':22s}{'Chamfer mm':>16s}{'F@2cm %':>16s}{'F@5mm %':>16s}{'median ms':>11s}"
-                 f"{'peak MB':>9s}{'detected':>9s}{'ok':>6s}")
+                 f"{'peak MB':>9s}{'GPU MiB':>9s}{'detected':>9s}{'ok':>6s}")
     for name, b in rows:
         med = b["total_ms"]["median"]
         lines.append(f"{name:22s}{_fmt(b['chamfer_mm']):>16s}{_fmt(b['f_2cm']):>16s}{_fmt(b['f_5mm']):>16s}"
                      f"{(f'{med:.0f}' if med is not None else '—'):>11s}{_fmt(b['peak_mb'], 0):>9s}"
+                     f"{_gpu(b['gpu_peak_mb']):>9s}"
                      f"{100 * b['detected_rate']:>8.0f}%{100 * b['ok_rate']:>5.0f}%")
     return "\n".join(lines)
 
