@@ -47,6 +47,7 @@ camera:
 
 objects:
   n_objects: 3                # objects placed when --n-objects is not given
+  batch: 0                    # objects on the table at a time: the next batch is placed once the runner has none left to try (0: all at once)
   upright_probability: 0.6    # probability an object stands upright, else lies on a side
   min_gap: 0.01               # m, clearance between objects when placed
   max_placement_tries: 50     # tries per object before giving up
@@ -377,6 +378,7 @@ run:
   change_threshold: 0.015         # m, a depth change above this is a change of the scene
   change_min_pixels: 150          # px, a connected change this large (outside the placed object) means the scene changed: perceive again
   reuse_tolerance: 0.005          # m, perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body
+  carry_speed_scale: 0.5          # the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)
   blocked_overlap: 0.01           # m, an object is blocked when another body's bottom lies above its top less this, their footprints overlapping
 
 sandbox:

@@ -121,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     bk.add_argument("--objects", type=Path, metavar="DIR", help="object set (default: built-in shapes)")
     bk.add_argument("--rounds", type=int, default=5, metavar="R", help="rounds (default 5)")
     bk.add_argument("--n-objects", type=int, default=8, metavar="N", help="objects per round (default 8)")
+    bk.add_argument("--batch", type=int, default=0, metavar="K",
+                    help="objects on the table at a time, the next K placed once none is left to try (default: all)")
     bk.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     _common(bk)
     bk.set_defaults(func=cmd_bench_pick)
@@ -206,7 +208,7 @@ def cmd_bench_pick(args) -> int:
         from robot.objects import load_object_set
         load_object_set(args.objects)
     result = bench.run(config, args.objects, rounds=args.rounds, n_objects=args.n_objects, seed=args.seed,
-                       out=args.out, label=", ".join(args.set), progress=progress)
+                       out=args.out, label=", ".join(args.set), batch=args.batch, progress=progress)
     print(bench.format_table(result))
     print(f"\nwritten {args.out / 'pick.json'}")
     return 0
@@ -229,12 +231,14 @@ def main(argv: list[str] | None = None) -> int:
     from perception.models import BackendUnavailable
     from robot.bodies import BodyError
     from robot.objects import ObjectSetError
+    from robot.world import PlacementError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, RecordError, ObjectSetError, SandboxError, BodyError, BackendUnavailable) as e:
+    except (ConfigError, RecordError, ObjectSetError, SandboxError, BodyError, BackendUnavailable,
+            PlacementError) as e:
         print(f"twinpick: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -107,6 +107,7 @@ class CameraConfig:
 @dataclass(frozen=True)
 class ObjectsConfig:
     n_objects: int = field(default=3, metadata=spec(lo=1, hi=50))
+    batch: int = field(default=0, metadata=spec("", lo=0, hi=50, doc="objects on the table at a time: the next batch is placed once the runner has none left to try (0: all at once)"))
     upright_probability: float = field(default=0.6, metadata=spec("probability", lo=0, hi=1, doc="else lying on a side"))
     min_gap: float = field(default=0.01, metadata=spec("m", lo=0, hi=0.2, doc="clearance between placed objects"))
     max_placement_tries: int = field(default=50, metadata=spec(lo=1, hi=10000))

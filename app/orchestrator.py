@@ -98,6 +98,7 @@ class RunConfig:
     change_threshold: float = field(default=0.015, metadata=spec("m", 0.001, 0.5, "a depth change above this is a change of the scene"))
     change_min_pixels: int = field(default=150, metadata=spec("px", 1, None, "a connected change this large (outside the placed object) means the scene changed: perceive again"))
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
+    carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
 
 
@@ -175,6 +176,7 @@ class Runner:
         self.sequence = 0
         self.frame = None
         self.attempted: set[str] = set()  # object ids (perceptions) attempted: each at most once
+        self.in_bin: set[str] = set()  # twin bodies the robot placed in the bin, where it let them go
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
         self.frame_cost_ms: dict[str, dict] = {}  # per object id: its share of perception and bodies
@@ -208,8 +210,8 @@ class Runner:
 
     def perceive_all(self) -> None:
         """Perceive the current frame; rebuild the twin's bodies and match the tracks."""
-        previous = {name: self.bodies[name] for name in self.twin.names}
-        for name in list(self.twin.names):
+        previous = {name: self.bodies[name] for name in self.twin.names if name not in self.in_bin}
+        for name in previous:  # the bodies placed in the bin stay (the camera does not perceive it)
             self.twin.remove_body(name)
         for tr in self.tracks:
             tr.object_id = None
@@ -315,7 +317,7 @@ class Runner:
     def _blocked(self, oid: str) -> bool:
         b = self.perceived[oid].registered.mesh.bounds
         for other in self.twin.names:
-            if other == oid:
+            if other == oid or other in self.in_bin:
                 continue
             ob = self.perceived[other].registered.mesh.bounds
             overlap = np.all(np.minimum(b[1, :2], ob[1, :2]) > np.maximum(b[0, :2], ob[0, :2]))
@@ -340,7 +342,8 @@ class Runner:
         """Horizontal gap (m) between this body's bounding box and the nearest other body's."""
         b = self.bodies[oid][1]
         gaps = [float(np.max(np.maximum(ob[0, :2] - b[1, :2], b[0, :2] - ob[1, :2])))
-                for other, (_, ob) in self.bodies.items() if other != oid and other in self.twin]
+                for other, (_, ob) in self.bodies.items() if other != oid and other in self.twin
+                and other not in self.in_bin]
         return min(gaps, default=1.0)
 
     # ---- one attempt
@@ -447,6 +450,19 @@ class Runner:
                                 threshold=self.rc.change_threshold, T_box_world=np.linalg.inv(sc.T_world_bin))
         return change.largest_blob
 
+    def _to_bin(self, oid: str, res: AttemptResult) -> None:
+        """A placed object's twin body stays, where the robot let it go in the bin: an obstacle for
+        the next transfers and descents (the camera does not perceive the bin)."""
+        if oid not in self.twin:
+            return
+        if res.T_world_released is None:
+            self.twin.remove_body(oid)
+            self.rec.event("twin", "removed", object=oid, frame=self.fid)
+            return
+        self.twin.set_body_pose(oid, res.T_world_released)
+        self.in_bin.add(oid)
+        self.rec.event("twin", "in_bin", object=oid, frame=self.fid, pose=pose_dict(res.T_world_released))
+
     def observe(self, track: Track, res: AttemptResult) -> None:
         """After the robot moved (the new frame is taken): perceive again unless only the placed
         object left."""
@@ -457,13 +473,13 @@ class Runner:
                                     threshold=self.rc.change_threshold, ignore=masks.get(track.object_id))
             self.rec.event("twin", "change", frame=self.fid, pixels=change.n_pixels, largest=change.largest_blob)
             if change.largest_blob < self.rc.change_min_pixels:
-                self.twin.remove_body(track.object_id)
-                self.rec.event("twin", "removed", object=track.object_id, frame=self.fid)
+                self._to_bin(track.object_id, res)
                 self.reference = (self.frame, masks)
                 track.object_id = None
                 return
             self.progress(f"frame {self.fid}: the scene changed beyond the placed object "
                           f"({change.largest_blob} px): perceiving again")
+            self._to_bin(track.object_id, res)
         self.perceive_all()
 
     # ---- the summary
@@ -498,11 +514,13 @@ class Runner:
         limit = self.rc.max_attempts_per_object
         return any(t.target and not (t.placed or t.gone) and t.attempts < limit for t in self.tracks)
 
-    def run(self) -> None:
+    def run(self, place_next: Callable[[], bool] = lambda: False) -> None:
+        """The loop; ``place_next()`` puts the next batch of objects on the table once no target
+        is left (``objects.batch``), returning False when there is none."""
         rc = self.rc
         self.capture()
         self.perceive_all()
-        n_table = len(self.world.objects)
+        n_table = self.config.objects.n_objects
         max_attempts = rc.max_attempts or rc.max_attempts_per_object * max(n_table, len(self.tracks), 1)
         max_frames = rc.max_frames or 2 * max_attempts + 2
         while len(self.attempt_rows) < max_attempts and self.n_frames < max_frames:
@@ -510,6 +528,10 @@ class Runner:
             ready = [t for t in cands if t.object_id is not None]
             if not cands:
                 if self._retry_left():  # what is left failed on this perception: look again
+                    self.capture()
+                    self.perceive_all()
+                    continue
+                if place_next():  # the next batch of objects
                     self.capture()
                     self.perceive_all()
                     continue
@@ -555,13 +577,28 @@ def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gu
                 progress(f"built-in object set written to {out / 'assets'} ({len(models)} shapes)")
             rec.event("world", "start", n_objects=config.objects.n_objects,
                       objects=str(objects) if objects else "builtin", prompt=prompt)
-            progress(f"placing {config.objects.n_objects} objects from {len(models)} models")
-            names = world.place_objects(models, config.objects.n_objects, rng, progress=progress)
-            rec.event("world", "placed", names=names)
+            n, batch = config.objects.n_objects, config.objects.batch or config.objects.n_objects
+            order = []  # every model once before any repeats, over all batches
+            while len(order) < n:
+                order += list(rng.permutation(len(models)))
+            order = order[:n]
+
+            def place_next() -> bool:
+                """Place the next batch of objects on the table; False when all are placed."""
+                done = len(world.objects)
+                if done >= n:
+                    return False
+                chosen = [models[k] for k in order[done:done + batch]]
+                progress(f"placing {len(chosen)} objects ({done + len(chosen)} of {n})")
+                names = world.place_objects(chosen, len(chosen), rng, progress=progress)
+                rec.event("world", "placed", names=names)
+                return True
+
+            place_next()
             runner = Runner(config, world, twin, rec, rng, prompt, progress)
             status = "aborted"
             try:
-                runner.run()
+                runner.run(place_next)
                 status = "complete"
             finally:
                 world.record_poses("final")

@@ -91,10 +91,12 @@ class MotionPlanner:
         return planning, exact
 
     def plan(self, twin, start, goal, *, rng, exclude=(), drive: float | None = None,
-             attach: tuple[str, object, np.ndarray] | None = None, margin: float | None = None) -> PlannedMotion:
+             attach: tuple[str, object, np.ndarray] | None = None, margin: float | None = None,
+             speed_scale: float = 1.0) -> PlannedMotion:
         """Plan start -> goal (rad) among the twin's bodies but ``exclude``, the gripper held at
         ``drive`` (default open), ``attach = (name, mesh in its body frame, T_tcp_object)`` carried,
-        the scene grown by ``margin`` (default ``planning.collision_margin``)."""
+        the scene grown by ``margin`` (default ``planning.collision_margin``), timed at
+        ``speed_scale`` of the planning velocity and acceleration limits."""
         t0 = time.perf_counter()
         model = self.model
         planning, exact = self.scenes(twin, exclude, margin)
@@ -104,8 +106,8 @@ class MotionPlanner:
             model.attach(*attach)
         try:
             res, traj = plan_motion(model, np.asarray(start, float), np.asarray(goal, float), self.config, rng=rng,
-                                    vel_limits=self.spec.max_velocity, acc_limits=self.spec.max_acceleration,
-                                    check_scene=exact)
+                                    vel_limits=speed_scale * self.spec.max_velocity,
+                                    acc_limits=speed_scale * self.spec.max_acceleration, check_scene=exact)
             reason = res.reason
             for which, q in (("start", start), ("goal", goal)):  # name what an invalid end touches
                 if traj is None and f"{which} state is invalid" in reason:
@@ -161,6 +163,7 @@ class AttemptResult:
     bin_change_px: int | None = None  # set by the orchestrator from the frame after the attempt
     frame_after: str | None = None  # the frame the orchestrator captured after it
     gripper_command: tuple | None = None  # the gripper's set point (drive, force) when it began
+    T_world_released: np.ndarray | None = None  # (4, 4) the object's body pose at the release, as believed
     notes: list = field(default_factory=list)
 
     @property
@@ -179,15 +182,23 @@ def straight(path: np.ndarray, spec, scale: float, blend: float = 0.0) -> Trajec
                              blend=blend)
 
 
+#: m, heights tried above the lowest release height over the bin (what lies in it may stick out)
+PLACE_HEIGHTS = (0.0, 0.05, 0.10, 0.15)
+PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
+
+
 def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin, *, T_world_tcp_grasp,
                         mesh_world, target: str, q_seed: np.ndarray, drive: float, run_config,
                         margin: float | None = None) -> tuple[np.ndarray | None, str]:
     """An IK'd, collision-free configuration holding the carried mesh over the bin.
 
-    The hand keeps the grasp's orientation turned by a yaw about the vertical; yaws are ranked by
-    how far the carried footprint would overhang the bin's inner walls (then by the turn); the
-    footprint is centred on the bin and its lowest point ``place_clearance`` above the rim.
-    Returns (q or None, reason).
+    Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical; the
+    carried footprint centred on the bin, or pushed toward its sides and corners as far as it fits
+    (where the middle is taken by what was placed before); its lowest point ``place_clearance``
+    above the rim, or up to 15 cm higher. They are ranked by how far the footprint would overhang
+    the inner walls, then by height, offset from the middle and the turn, and IK'd and checked
+    (with the object attached, against the twin: the bin, and the bodies placed in it) cheapest
+    first. Returns (q or None, reason).
     """
     scene = twin.scene
     T_bin = scene.T_world_bin
@@ -202,27 +213,38 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
         local = p[:, :2] @ T_bin[:2, :2]  # in the bin's axes
         lo, hi = local.min(0), local.max(0)
         overhang = np.maximum(hi - lo - inner[:2], 0.0).sum()
-        centre_local = (lo + hi) / 2
-        T = np.eye(4)
-        T[:3, :3] = R
-        xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
-        T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance - p[:, 2].min()]
-        cands.append(T)
-        costs.append(overhang * 10 + abs(yaw) * 1e-3)
-    order = np.argsort(costs)
-    targets = np.array([cands[i] for i in order])
-    seeds = np.repeat(np.asarray(q_seed, float)[None], len(targets), 0)
-    Q, pe, re = validator.ik.solve(targets, seeds, validator.config.ik_iterations)
-    ok = (pe <= validator.config.ik_position_tolerance) & (re <= np.deg2rad(validator.config.ik_rotation_tolerance_deg))
-    if not ok.any():
-        return None, f"no IK solution over the bin for any of {len(targets)} hand yaws"
+        slack = np.maximum(inner[:2] - (hi - lo), 0.0) / 2  # how far the footprint may move off the middle
+        for ox in (0.0, -1.0, 1.0):
+            for oy in (0.0, -1.0, 1.0):
+                offset = np.array([ox, oy]) * slack
+                centre_local = (lo + hi) / 2 - offset
+                xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
+                for h in PLACE_HEIGHTS:
+                    T = np.eye(4)
+                    T[:3, :3] = R
+                    T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance + h - p[:, 2].min()]
+                    cands.append(T)
+                    costs.append(overhang * 10 + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
+    order = np.argsort(costs, kind="stable")
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
-    idx = np.flatnonzero(ok)
-    valid = planner.valid_with(twin, Q[idx], exclude=(target,), drive=drive, attach=attach, margin=margin)
-    if not valid.any():
-        return None, f"{len(idx)} IK solutions over the bin, all in collision with the object attached"
-    return Q[idx[np.argmax(valid)]], ""
+    cfg = validator.config
+    n_ik = 0
+    for k in range(0, len(order), PLACE_BATCH):
+        targets = np.array([cands[i] for i in order[k:k + PLACE_BATCH]])
+        seeds = np.repeat(np.asarray(q_seed, float)[None], len(targets), 0)
+        Q, pe, re = validator.ik.solve(targets, seeds, cfg.ik_iterations)
+        ok = (pe <= cfg.ik_position_tolerance) & (re <= np.deg2rad(cfg.ik_rotation_tolerance_deg))
+        idx = np.flatnonzero(ok)
+        n_ik += len(idx)
+        if not len(idx):
+            continue
+        valid = planner.valid_with(twin, Q[idx], exclude=(target,), drive=drive, attach=attach, margin=margin)
+        if valid.any():
+            return Q[idx[np.argmax(valid)]], ""
+    if not n_ik:
+        return None, f"no IK solution over the bin for any of {len(cands)} hand poses"
+    return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached"
 
 
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
@@ -333,7 +355,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                                                drive=state.drive, run_config=run_config, margin=margin)
             if q_place is None:
                 continue
-            traj = plan(q_from, q_place, exclude=(target,), drive=state.drive, attach=attach, margin=margin)
+            traj = plan(q_from, q_place, exclude=(target,), drive=state.drive, attach=attach, margin=margin,
+                        speed_scale=run_config.carry_speed_scale)
             if traj is not None:
                 if margin != run_config.carry_margin:
                     out.notes.append(f"transfer planned with the {margin} m planning margin (not the carry margin)")
@@ -383,6 +406,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                             depth=z_low - floor - run_config.release_height)
     if down is not None:
         o = run(Step.arm("lower_into_bin", straight(down, spec, scale, blend), carrying=target))
+    out.T_world_released = validator.ik.tcp(arm.q()[None])[0] @ T_tcp_obj  # where the robot let it go
     run(Step.gripper("open"))
     out.placed = True  # released in the bin, holding it until then
     rise = _straight_up(validator, arm.q(), run_config.release_rise + (0.0 if down is None else

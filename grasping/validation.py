@@ -24,7 +24,8 @@ Checks (in this order; a candidate stops at its first failure and the later chec
    the hand; the carried object itself is not checked, a 10 cm lift straight up rarely meets
    anything).
 3. **physics** (the twin's PyBullet, inside :meth:`robot.twin.Twin.saved`, so the twin is put
-   back) -- the target's mass (and inertia) is set to :meth:`GraspValidator.trial_mass`: the twin
+   back; the other twin bodies are set aside for it, since check 1 covered them and registered
+   meshes of touching objects may overlap) -- the target's mass (and inertia) is set to :meth:`GraspValidator.trial_mass`: the twin
    body's mass times ``trial_mass_scale``, clipped to ``[trial_mass_min, trial_mass_max]``, and its
    friction to ``trial_friction`` (0: its own); both are restored after it. The arm is reset to the
    grasp configuration with the gripper open; the gripper closes **as a pick does**,
@@ -571,6 +572,12 @@ class GraspValidator:
         g = arm.spec.gripper
         settle = max(1, int(round(cfg.settle_time / twin.config.world.time_step)))
         with twin.saved():
+            # the other bodies aside: the trial tests the grip (the collision checks covered the
+            # neighbours), and registered meshes of touching objects can overlap by millimetres,
+            # which would wedge the target in the twin and fail grasps that lift in the world
+            for k, other in enumerate(n for n in twin.names if n != target):
+                twin.client.resetBasePositionAndOrientation(twin.body_id(other), [10.0 + 2.0 * k, 10.0, 1.0],
+                                                            [0.0, 0.0, 0.0, 1.0])
             arm.reset(r.q_grasp, g.open)
             arm.command(r.q_grasp)
             arm.command_gripper(g.open, ex.gripper_force or g.force)

@@ -27,6 +27,10 @@ from robot.objects import ObjectModel, ObjectSetError
 from robot.scene import build_static_scene, load_static_scene
 
 
+class PlacementError(RuntimeError):
+    """Objects that do not fit the workspace (``objects.*``, ``world.workspace_*``)."""
+
+
 @contextmanager
 def _quiet_stdout():
     """Silence the process's C-level standard output (file descriptor 1) for a moment."""
@@ -218,7 +222,7 @@ class World(Simulation):
 
         Raises
         ------
-        RuntimeError when an object cannot be placed in ``objects.max_placement_tries`` tries.
+        PlacementError when an object cannot be placed in ``objects.max_placement_tries`` tries.
         """
         oc = self.config.objects
         order = []
@@ -234,7 +238,7 @@ class World(Simulation):
                     break
             else:
                 self.remove_object(obj.name)
-                raise RuntimeError(f"could not place {model.name} ({model.urdf}) in {oc.max_placement_tries} tries: "
+                raise PlacementError(f"could not place {model.name} ({model.urdf}) in {oc.max_placement_tries} tries: "
                                    f"the workspace may be too small for {n} objects")
             names.append(obj.name)
             if progress:

@@ -15,13 +15,16 @@ record under ``OUT/sessions/round_<r>/``. Per round and over all rounds:
 - **compute per object** — median over attempts of perception (its share of the frame) + grasp
   sampling and validation + planning; the twin bodies (convex decomposition) apart.
 
-Ablations are rows of separate invocations through ``--set`` (e.g. ``generation.backend=hull``,
+``--batch K`` puts ``K`` objects on the table at a time, the next ``K`` once the runner has none
+left to try (default: all ``n_objects`` at once, the cluttered case). Ablations are rows of
+separate invocations through ``--set`` (e.g. ``generation.backend=hull``,
 ``grasping.sampler=centroid``); ``OUT/pick.json`` holds the row, its label and every round.
 """
 from __future__ import annotations
 
 import os
 import platform
+import shutil
 import time
 from pathlib import Path
 from typing import Callable
@@ -30,6 +33,10 @@ import numpy as np
 
 from app.orchestrator import run_session
 from app.record import SessionReader, write_json_atomic
+from robot.world import PlacementError
+
+#: scenes drawn per round before a placement failure ends the benchmark
+PLACEMENT_RETRIES = 5
 
 
 def _median(values) -> float | None:
@@ -38,26 +45,38 @@ def _median(values) -> float | None:
 
 
 def run(config, objects: Path | None, *, rounds: int, n_objects: int, seed: int, out: Path, label: str = "",
-        progress: Callable[[str], None] = lambda m: None) -> dict:
-    """Run the benchmark; returns and writes ``out/pick.json``."""
+        batch: int = 0, progress: Callable[[str], None] = lambda m: None) -> dict:
+    """Run the benchmark (``batch`` objects on the table at a time, 0: all); returns and writes
+    ``out/pick.json``."""
     if not (isinstance(rounds, int) and rounds >= 1):
         raise ValueError(f"--rounds {rounds!r}: expected a positive integer")
     if not (isinstance(n_objects, int) and n_objects >= 1):
         raise ValueError(f"--n-objects {n_objects!r}: expected a positive integer")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = config.replace({"objects.n_objects": n_objects})
+    config = config.replace({"objects.n_objects": n_objects, "objects.batch": batch})
     t0 = time.perf_counter()
     per_round, attempts = [], []
     for r in range(rounds):
         folder = out / "sessions" / f"round_{r:02d}"
         progress(f"round {r + 1}/{rounds}: {n_objects} objects -> {folder}")
-        run_session(config, folder, seed=seed * 1000 + r, objects=objects,
-                    progress=lambda m, r=r: progress(f"  [{r + 1}] {m}"))
+        round_seed = seed * 1000 + r
+        for _ in range(PLACEMENT_RETRIES):
+            try:
+                run_session(config, folder, seed=round_seed, objects=objects,
+                            progress=lambda m, r=r: progress(f"  [{r + 1}] {m}"))
+                break
+            except PlacementError as e:  # these objects did not fit the table: draw the scene again
+                progress(f"round {r + 1}: {e}; drawing the scene again with seed {round_seed + 100}")
+                shutil.rmtree(folder)
+                round_seed += 100
+        else:
+            raise PlacementError(f"round {r + 1}: no scene of {n_objects} objects fits the workspace in "
+                                 f"{PLACEMENT_RETRIES} draws (--batch places fewer at a time)")
         s = SessionReader(folder).summary()
         rows = _attempt_rows(folder)
         attempts += rows
-        per_round.append({"round": r, "session": str(folder), "objects": s["objects_on_table"],
+        per_round.append({"round": r, "session": str(folder), "seed": round_seed, "objects": s["objects_on_table"],
                           "in_bin": len(s["objects_in_bin"]), "attempts": s["attempts"],
                           "claimed": s["successes"], "truth": s["truth_successes"],
                           "disagreements": s["disagreements"], "makespan_s": s["makespan_s"],
@@ -66,7 +85,8 @@ def run(config, objects: Path | None, *, rounds: int, n_objects: int, seed: int,
         progress(f"round {r + 1}: {len(s['objects_in_bin'])} of {s['objects_on_table']} in the bin, "
                  f"{s['truth_successes']} of {s['attempts']} attempts placed, makespan {s['makespan_s']:.1f} s")
     result = {"label": label or "defaults", "rounds": per_round, "summary": summarise(per_round, attempts),
-              "attempts": attempts, "n_objects": n_objects, "seed": seed, "config": config.to_dict(),
+              "attempts": attempts, "n_objects": n_objects, "batch": batch or n_objects, "seed": seed,
+              "config": config.to_dict(),
               "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                           "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
               "seconds": time.perf_counter() - t0}
@@ -125,7 +145,8 @@ def format_table(result: dict) -> str:
     def f(x, fmt):
         return "—" if x is None else format(x, fmt)
 
-    lines = [f"Pick and place (Table III) — {len(result['rounds'])} rounds x {result['n_objects']} objects",
+    lines = [f"Pick and place (Table III) — {len(result['rounds'])} rounds x {result['n_objects']} objects, "
+             f"{result.get('batch', result['n_objects'])} on the table at a time",
              f"{'':24s}{'in bin':>9s}{'success':>9s}{'claimed=truth':>15s}{'makespan/10':>13s}"
              f"{'compute/obj':>13s}{'twin/obj':>10s}{'motion/obj':>12s}",
              f"{result['label'][:24]:24s}{f(s['percent_in_bin'], '.1f') + ' %':>9s}"

@@ -154,3 +154,16 @@ def test_help_everywhere():
     for args in (["--help"], ["run", "--help"], ["bench", "pick", "--help"]):
         r = subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True)
         assert r.returncode == 0 and "usage: twinpick" in r.stdout
+
+
+def test_batches_are_placed_once_the_table_is_cleared(tmp_path):
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "2", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "objects.batch=1"]) == 0
+    rec = SessionReader(out)
+    placed = [e for e in rec.events() if e["event"] == "placed"]
+    assert [len(e["names"]) for e in placed] == [1, 1]
+    first, second = rec.truth()["objects"]
+    assert "000" in first["poses"] and "000" not in second["poses"]  # not on the table at the start
+    s = rec.summary()
+    assert s["objects_on_table"] == 2 and s["claimed_placed"] == s["truth_successes"]

@@ -202,3 +202,31 @@ def test_trial_mass_is_scaled_then_clipped(twin, can, results, validator):
     assert results.physics_trials <= CONFIG.physics_trials
     if CONFIG.physics_stop_after:
         assert len(held) <= CONFIG.physics_stop_after
+
+
+def test_the_trial_sets_the_other_bodies_aside_and_puts_them_back(twin, can, results, validator, tmp_path,
+                                                                  monkeypatch):
+    """Registered meshes of touching objects can overlap; the physics trial tests the grip alone
+    (check 1 covered the neighbours): other bodies are away while it runs, back after it."""
+    import grasping.validation as validation
+
+    good = next(r for r in results if r.valid).grasp
+    box = visual_mesh(BUILTIN_SHAPES["gelatin_box"])
+    lo, hi = box.bounds
+    box.apply_translation([CAN_XY[0] + 0.15 - lo[0], CAN_XY[1] - (lo[1] + hi[1]) / 2, twin.scene.table_height - lo[2]])
+    twin.add_body("neighbour", make_body(box, tmp_path / "n", "neighbour", BodyConfig(decomposition="hull")))
+    seen = []
+    real_close = validation.close_gripper
+
+    def spy(world, config):  # where the neighbour is while the trial closes the gripper
+        seen.append(world.body_pose("neighbour")[:3, 3].copy())
+        return real_close(world, config)
+    monkeypatch.setattr(validation, "close_gripper", spy)
+    try:
+        pose = twin.body_pose("neighbour")
+        (r,) = validator.validate([good], twin, can[0], physics=True)
+        assert r.checks["physics"] is True, r.reason
+        assert seen and np.linalg.norm(seen[0] - pose[:3, 3]) > 5.0  # far away during the trial
+        assert np.allclose(twin.body_pose("neighbour"), pose, atol=1e-6)  # and back after it
+    finally:
+        twin.remove_body("neighbour")
