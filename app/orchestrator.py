@@ -358,10 +358,10 @@ class Runner:
                                   getattr(self.config.grasping, self.config.grasping.sampler))
         mesh = self.perceived[oid].registered.mesh
         # the physics state the attempt starts from: replay --verify re-executes the steps from it.
-        # The world continues from the restored state too (not from its own contact history, which
-        # the saved state lacks), so that the attempt is a function of what was saved.
+        # The world goes on from it reloaded (not with its own contact history, which the saved
+        # state lacks), as the replay does, so the attempt is a function of what was saved.
         state_path = self.world.save_state(self.rec.object_dir(oid) / WORLD_STATE)
-        self.world.restore_state(state_path)
+        self.world.reload(state_path)
         try:
             res = attempt(self.world, self.twin, oid, planner=self.planner, validator=self.validator,
                           sampler=sampler_fn, sampler_config=scfg, mesh_world=mesh, run_config=self.rc,

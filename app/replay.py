@@ -110,10 +110,12 @@ def _check_truth(truth: dict, path: Path) -> None:
     for i, o in enumerate(objs):
         if not isinstance(o, dict) or any(k not in o for k in ("name", "urdf", "global_scaling", "poses")):
             raise RecordError(f"{path}: objects[{i}] needs name, urdf, global_scaling and poses")
-        for fid in ("000", "final"):
-            if fid not in o["poses"]:
-                raise RecordError(f"{path}: objects[{i}] ({o['name']}) has no {fid!r} pose")
-            _pose(o["poses"][fid], f"{path}: objects[{i}].poses.{fid}")
+        if "final" not in o["poses"]:
+            raise RecordError(f"{path}: objects[{i}] ({o['name']}) has no 'final' pose")
+        if len(o["poses"]) < 2:
+            raise RecordError(f"{path}: objects[{i}] ({o['name']}) has no frame pose (placed when?)")
+        for fid, pose in o["poses"].items():
+            _pose(pose, f"{path}: objects[{i}].poses.{fid}")
 
 
 def _attempt(reader: SessionReader, oid: str, data: dict, dof: int, arm_joints: list[str]) -> Attempt:
@@ -198,7 +200,18 @@ def true_mesh(root: Path, obj: dict, frame: str):
 
 
 # --------------------------------------------------------------------------- re-execution
-def rebuild_world(rec: Record) -> tuple[World, str]:
+def first_frame(obj: dict) -> str:
+    """The frame at which a truth object was first on the table (objects come in batches)."""
+    return min(k for k in obj["poses"] if k != "final")
+
+
+def start_frame(rec: Record, attempt: Attempt) -> str:
+    """The frame whose perception the attempt used (its object's perception.json ``frame``)."""
+    p = rec.reader.object_json(attempt.object_id, "perception.json") or {}
+    return str(p.get("frame", "000"))
+
+
+def rebuild_world(rec: Record, frame: str = "000") -> tuple[World, str]:
     """The world of the record when its first attempt began, and how it was set.
 
     Every true object is loaded at its frame ``"000"`` pose (sleeping off, as
@@ -218,10 +231,12 @@ def rebuild_world(rec: Record) -> tuple[World, str]:
             if np.abs(T_rec - world.scene.T_world_bin).max() > 1e-6:
                 raise RecordError(f"{rec.root / 'truth.json'}: the bin at {T_rec[:3, 3].round(4).tolist()} is not where "
                                   f"the record's config puts it ({world.scene.T_world_bin[:3, 3].round(4).tolist()})")
-        for o in rec.truth["objects"]:
+        for o in rec.truth["objects"]:  # those on the table by ``frame``, in the run's order
+            if first_frame(o) > frame:
+                continue
             urdf = truth_urdf(rec.root, o["urdf"])
             model = ObjectModel(urdf.parent.name, urdf, float(o["global_scaling"]))
-            obj = world.add_object(model, dict_to_matrix(o["poses"]["000"]), name=o["name"])
+            obj = world.add_object(model, dict_to_matrix(o["poses"][first_frame(o)]), name=o["name"])
             world.client.changeDynamics(obj.body, -1, activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING)
         state = rec.root / WORLD_STATE
         if state.is_file():
@@ -242,23 +257,51 @@ def rebuild_world(rec: Record) -> tuple[World, str]:
     return world, how
 
 
+def _models_by_frame(rec: Record, frame: str) -> list[tuple[ObjectModel, str]]:
+    out = []
+    for o in rec.truth["objects"]:  # the run's creation order
+        if first_frame(o) <= frame:
+            urdf = truth_urdf(rec.root, o["urdf"])
+            out.append((ObjectModel(urdf.parent.name, urdf, float(o["global_scaling"])), o["name"]))
+    return out
+
+
+def attempt_world(rec: Record, attempt: Attempt) -> World:
+    """A fresh world as the run had it when ``attempt`` began: the objects on the table by then,
+    the saved state (``objects/<id>/world.bullet``) and the gripper's set point, loaded by
+    :meth:`robot.world.World.load_state` as the runner reloaded its own world."""
+    state = rec.root / "objects" / attempt.object_id / WORLD_STATE
+    world = World(rec.config)
+    try:
+        world.load_state(_models_by_frame(rec, start_frame(rec, attempt)), state.resolve(), attempt.gripper_command)
+    except pybullet.error as e:
+        world.close()
+        raise RecordError(f"{state}: PyBullet cannot restore it ({e}); does it belong to this record?") from None
+    except BaseException:
+        world.close()
+        raise
+    return world
+
+
 def _rotation_deg(A: np.ndarray, B: np.ndarray) -> float:
     return float(np.rad2deg(Rotation.from_matrix(A[:3, :3].T @ B[:3, :3]).magnitude()))
 
 
-def execute_attempts(rec: Record, world: World, progress: Callable[[str], None] = lambda m: None) -> list[dict]:
-    """Execute every attempt's steps in ``world`` in sequence order; per attempt, how the replayed
-    steps compare with the recorded outcomes."""
+def execute_attempts(rec: Record, world: World, progress: Callable[[str], None] = lambda m: None,
+                     attempts: list[Attempt] | None = None, restore: bool = True) -> list[dict]:
+    """Execute every attempt's steps (or those of ``attempts``) in ``world`` in sequence order,
+    each from its saved state when the record holds it (``restore``; False: ``world`` is set
+    already); per attempt, how the replayed steps compare with the recorded outcomes."""
     exec_cfg = execution_config(rec.config)
     ignore = tuple(o.body for o in world.objects.values())
     targets = attempted_truth(rec)
     out = []
-    for a in rec.attempts:
+    for a in (rec.attempts if attempts is None else attempts):
         # the run's physics state when this attempt began, where the record holds it: a replay
         # from it is exact, and earlier attempts' drift does not carry over
         state = rec.root / "objects" / a.object_id / WORLD_STATE
         restored = state.is_file()
-        if restored:
+        if restored and restore:
             try:
                 world.restore_state(state.resolve())
             except pybullet.error as e:
@@ -349,34 +392,51 @@ def verify(session: Path, out: Path | None, progress: Callable[[str], None] = la
     rec = open_record(session)
     _check_outputs(rec.root, out, video)
     progress(f"replaying {len(rec.attempts)} attempts of {rec.root} with {len(rec.truth['objects'])} objects")
-    world, initial_state = rebuild_world(rec)
     per_attempt = bool(rec.attempts) and all((rec.root / "objects" / a.object_id / WORLD_STATE).is_file()
                                              for a in rec.attempts)
-    if per_attempt:
-        initial_state = "attempts"
-    elif initial_state == "poses":
-        progress(f"{rec.root / WORLD_STATE} absent: objects start at rest at their recorded poses (not exact)")
-    recorder = None
-    try:
-        if video is not None:
-            from app.video import StepRecorder, ViewerCamera, ViewerConfig, frame_interval, open_video
+    # with each attempt's saved state: a fresh world per attempt holding the objects on the table
+    # then (a restore into a world with another contact history would not replay exactly);
+    # without: one world from the recorded poses, every attempt in it
+    groups = [[a] for a in rec.attempts] if per_attempt else [list(rec.attempts)]
+    frames = [start_frame(rec, g[0]) for g in groups] if per_attempt else ["000"]
+    initial_state = "attempts" if per_attempt else None
+    writer = camera = every = None
+    n_frames = 0
+    if video is not None:
+        from app.video import StepRecorder, ViewerCamera, ViewerConfig, frame_interval, open_video
 
-            viewer = viewer or ViewerConfig()
-            writer = open_video(video, viewer.fps, (viewer.width, viewer.height))
-            recorder = StepRecorder(world, ViewerCamera(viewer), writer,
-                                    frame_interval(viewer, rec.config.world.time_step))
+        viewer = viewer or ViewerConfig()
+        writer = open_video(video, viewer.fps, (viewer.width, viewer.height))
+        camera, every = ViewerCamera(viewer), frame_interval(viewer, rec.config.world.time_step)
+    attempts, final = [], {}
+    try:
+        for group, frame in zip(groups, frames):
+            if per_attempt:
+                world, how = attempt_world(rec, group[0]), "attempts"
+            else:
+                world, how = rebuild_world(rec, frame)
+            if initial_state is None:
+                initial_state = how
+                if how == "poses":
+                    progress(f"no {WORLD_STATE} in the record: objects start at rest at their recorded poses "
+                             "(not exact)")
             try:
-                with recorder:
-                    attempts = execute_attempts(rec, world, progress)
+                if writer is not None:
+                    recorder = StepRecorder(world, camera, writer, every)
+                    with recorder:
+                        attempts += execute_attempts(rec, world, progress, group, restore=not per_attempt)
+                    n_frames += recorder.n_frames
+                else:
+                    attempts += execute_attempts(rec, world, progress, group, restore=not per_attempt)
+                final.update({name: world.object_pose(name) for name in world.objects})
+                scene = world.scene
             finally:
-                writer.close()
-            progress(f"video: {recorder.n_frames} frames -> {video}")
-        else:
-            attempts = execute_attempts(rec, world, progress)
-        final = {name: world.object_pose(name) for name in world.objects}
-        scene = world.scene
+                world.close()
     finally:
-        world.close()
+        if writer is not None:
+            writer.close()
+    if writer is not None:
+        progress(f"video: {n_frames} frames -> {video}")
     sim_s = sum(r["duration_s"] for a in attempts for r in a["steps"])
     by_truth: dict[str, list[str]] = {}
     for oid, name in attempted_truth(rec).items():
@@ -384,7 +444,9 @@ def verify(session: Path, out: Path | None, progress: Callable[[str], None] = la
     outcomes = {a.object_id: a.outcome or {} for a in rec.attempts}
     rows = []
     for o in rec.truth["objects"]:
-        T_rec, T_rep = dict_to_matrix(o["poses"]["final"]), final[o["name"]]
+        # an object placed after the last attempt was never touched: it lies where it was put
+        T_rec = dict_to_matrix(o["poses"]["final"])
+        T_rep = final.get(o["name"], T_rec)
         oids = by_truth.get(o["name"], [])
         placed_flag = any(bool(outcomes[k].get("placed")) for k in oids)
         c_rec = true_mesh(rec.root, o, "final").centroid
@@ -409,7 +471,7 @@ def verify(session: Path, out: Path | None, progress: Callable[[str], None] = la
               "max_placed_error_at_attempt_m": max(at_attempt) if at_attempt else None,
               "placed_within_tolerance_at_attempt": sum(e <= tolerance_m for e in at_attempt),
               "passed": all(r["ok"] for r in rows if r["placed"]),
-              "video": None if video is None else {"path": str(video), "frames": recorder.n_frames},
+              "video": None if video is None else {"path": str(video), "frames": n_frames},
               "sim_seconds": sim_s, "seconds": time.perf_counter() - t0}
     if out is not None:
         Path(out).mkdir(parents=True, exist_ok=True)

@@ -143,8 +143,42 @@ class World(Simulation):
 
     def __init__(self, config, gui: bool = False):
         super().__init__(config, gui)
+        self.gui = gui
         self.camera = Camera(config.camera)
         self.objects: dict[str, PlacedObject] = {}
+
+    def reload(self, state: Path) -> None:
+        """Start afresh from a state written by :meth:`save_state`: a new client with the same
+        bodies created in the same order, the state restored, the gripper's set point commanded
+        again (motor set points are not in a saved state).
+
+        A simulation that goes on in its old client carries contact history the saved state lacks;
+        one reloaded like this continues exactly as a replay that reloads the same file (``replay
+        --verify``). In GUI mode the window is kept and the state is only restored.
+        """
+        if self.gui:
+            self.restore_state(state)
+            return
+        command = self.arm.gripper_command
+        placed = list(self.objects.values())
+        self.close()
+        Simulation.__init__(self, self.config, False)
+        self.objects = {}
+        self.load_state([(obj.model, obj.name) for obj in placed], state, command)
+        for obj in placed:
+            self.objects[obj.name].poses = obj.poses
+
+    def load_state(self, objects: list[tuple[ObjectModel, str]], state: Path,
+                   gripper_command: tuple[float, float] | None) -> None:
+        """Into a fresh world: load ``objects`` (model, name) in the order the saving world created
+        them (sleeping off, as placed), restore ``state`` and command the gripper's set point.
+        :meth:`reload` and ``replay --verify`` both start an attempt so."""
+        for model, name in objects:
+            obj = self.add_object(model, np.eye(4), name)
+            self.client.changeDynamics(obj.body, -1, activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING)
+        self.restore_state(state)
+        if gripper_command is not None:
+            self.arm.command_gripper(*gripper_command)
 
     # ------------------------------------------------------------------ objects
     def add_object(self, model: ObjectModel, T_world_link: np.ndarray, name: str | None = None) -> PlacedObject:

@@ -52,9 +52,9 @@ def test_verify_reproduces_the_final_poses_exactly(session, tmp_path):
     (row,) = res["objects"]
     assert row["placed"] and row["outcome_placed"] and row["in_bin_recorded"] and row["in_bin_replayed"]
     assert row["attempted_by"] == ["obj_000"]
-    assert row["position_error_m"] < 1e-3 and row["rotation_error_deg"] < 0.1
+    assert row["position_error_m"] < 1e-6 and row["rotation_error_deg"] < 1e-4  # bit for bit, up to float noise
     assert res["attempts"][0]["steps_disagreeing"] == 0 and res["attempts"][0]["start_gap_rad"] < 1e-9
-    assert res["attempts"][0]["target_error_m"] < 1e-3 and res["placed_within_tolerance_at_attempt"] == 1
+    assert res["attempts"][0]["target_error_m"] < 1e-6 and res["placed_within_tolerance_at_attempt"] == 1
     saved = json.loads((tmp_path / "out" / "verify.json").read_text())
     assert saved["passed"] and saved["objects"][0]["name"] == row["name"]
     # the video: one frame at the start and one per 24 physics steps (10 fps at 240 Hz)

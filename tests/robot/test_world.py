@@ -92,3 +92,37 @@ def test_more_objects_than_models_repeat_with_unique_names(ycb_dir):
         assert {o["name"] for o in truth["objects"]} == set(names)
         assert truth["table"]["height"] == world.scene.table_height
         assert len(truth["bin"]["inner_extents"]) == 3
+
+
+def test_a_reloaded_world_continues_exactly_as_a_fresh_load_of_its_state(tmp_path):
+    """World.reload (the runner, before each attempt) and World.load_state into a new world (replay)
+    give the same simulation, bit for bit, through contacts: the basis of replay --verify."""
+    from robot.objects import builtin_object_set
+
+    config = Config().replace({"objects.n_objects": 3})
+    models = builtin_object_set(tmp_path / "assets")
+    rng = np.random.default_rng(4)
+
+    def poke(world):  # contacts: the gripper closes, the arm sweeps, objects tumble
+        world.arm.command_gripper(world.arm.spec.gripper.closed)
+        q = world.arm.q()
+        q[0] += 0.5
+        world.arm.command(q)
+        for obj in world.objects.values():
+            world.client.resetBaseVelocity(obj.body, [0.3, 0.0, 0.5], [2.0, 1.0, 0.0])
+        world.step(240)
+        return {n: world.object_pose(n) for n in world.objects}, world.arm.q()
+
+    with World(config) as world:
+        world.place_objects(models, 3, rng)
+        world.arm.command_gripper(world.arm.spec.gripper.open)
+        world.step(50)
+        state = world.save_state(tmp_path / "s.bullet")
+        world.reload(state)
+        a, qa = poke(world)
+        placed = [(o.model, o.name) for o in world.objects.values()]
+        command = (world.arm.spec.gripper.open, world.arm.spec.gripper.force)
+    with World(config) as fresh:
+        fresh.load_state(placed, state, command)
+        b, qb = poke(fresh)
+    assert all(np.array_equal(a[n], b[n]) for n in a) and np.array_equal(qa, qb)
