@@ -347,8 +347,21 @@ class Runner:
         return min(gaps, default=1.0)
 
     # ---- one attempt
+    def _clear_bin_beliefs(self) -> None:
+        """Drop bin bodies the arm now stands in: it is there, so they are not (they fell or
+        settled otherwise than where they were let go)."""
+        if not self.in_bin:
+            return
+        q = self.world.arm.q()
+        hit = {name for pair in self.planner.colliding(self.twin, q, only=self.in_bin) for name in pair}
+        for oid in sorted(self.in_bin & hit):
+            self.twin.remove_body(oid)
+            self.in_bin.discard(oid)
+            self.rec.event("twin", "removed", object=oid, reason="the arm stands where it was believed to lie")
+
     def attempt(self, track: Track) -> AttemptResult:
         oid = track.object_id
+        self._clear_bin_beliefs()
         track.attempts += 1
         before = self.judge.in_bin()
         truth_name, truth_dist = self.judge.nearest(track.xy)

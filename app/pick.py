@@ -118,6 +118,14 @@ class MotionPlanner:
                 model.detach()
         return PlannedMotion(traj, "" if traj is not None else reason, time.perf_counter() - t0)
 
+    def colliding(self, twin, q: np.ndarray, *, only) -> list[tuple[str, str]]:
+        """Colliding pairs at ``q`` (n,) between the robot (open gripper) and the twin bodies
+        named in ``only`` (exact geometry, no margin)."""
+        model = self.model
+        model.scene, _ = self.scenes(twin, exclude=[n for n in twin.names if n not in only], margin=0.0)
+        model.set_gripper(self.spec.gripper.open)
+        return [p for p in model.collisions(np.asarray(q, float)) if set(p) & set(only)]
+
     def valid_with(self, twin, Q: np.ndarray, *, exclude=(), drive: float | None = None,
                    attach=None, margin: float | None = None) -> np.ndarray:
         """(m,) bool: which configurations (m, n) are valid in the planning scene."""
@@ -183,7 +191,7 @@ def straight(path: np.ndarray, spec, scale: float, blend: float = 0.0) -> Trajec
 
 
 #: m, heights tried above the lowest release height over the bin (what lies in it may stick out)
-PLACE_HEIGHTS = (0.0, 0.05, 0.10, 0.15)
+PLACE_HEIGHTS = (0.0, 0.05, 0.10, 0.15, 0.20, 0.25)
 PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
 
 
@@ -195,7 +203,7 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical; the
     carried footprint centred on the bin, or pushed toward its sides and corners as far as it fits
     (where the middle is taken by what was placed before); its lowest point ``place_clearance``
-    above the rim, or up to 15 cm higher. They are ranked by how far the footprint would overhang
+    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how far the footprint would overhang
     the inner walls, then by height, offset from the middle and the turn, and IK'd and checked
     (with the object attached, against the twin: the bin, and the bodies placed in it) cheapest
     first. Returns (q or None, reason).
