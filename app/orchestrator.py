@@ -15,7 +15,8 @@
    retries.
 3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
    against the twin, steps executed in the world, the gripper observed).
-4. **observe**: a new frame after anything moved. After a claimed placement, when nothing else in
+4. **observe**: a new frame after anything moved (the change in the bin's visible part is recorded
+   with the outcome). After a claimed placement, when nothing else in
    the workspace changed (:func:`perception.change.changed_region`, the placed object's mask
    ignored), the twin just loses that body; otherwise (a miss, a drop, a nudged neighbour)
    everything is perceived again. A new perception matches objects to the earlier ones by
@@ -390,12 +391,9 @@ class Runner:
         if res.steps:  # the robot moved: look at the scene (the twin is updated by observe())
             self.capture()
             res.frame_after = self.fid
+            # recorded, not judged by: the camera sees half the bin, and a drop that grazes the bin
+            # changes it as much as one that lands in it (measured: both happen)
             res.bin_change_px = self._bin_change()
-            if res.dropped_in_transfer and res.bin_change_px >= self.rc.change_min_pixels:
-                res.placed = True
-                res.notes.append(f"lost the grip at the end of the transfer; the new frame shows it arrived in the "
-                                 f"bin ({res.bin_change_px} px changed there)")
-                res.reason = ""
         share = self.frame_cost_ms.get(oid, {})
         compute_ms = res.compute_ms + share.get("perception", 0.0)
         self.compute_s += res.compute_ms / 1000

@@ -25,9 +25,8 @@ Order of an attempt (:func:`attempt`):
 
 Every executed step is kept (:class:`robot.steps.Step` with its outcome) for the record and for
 ``replay --verify``. A planning failure before anything moved leaves the world untouched.
-The runner's **claim**: placed when the gripper still held the object over the bin and released
-it there (or, lost at the end of the transfer, the next frame shows it arrived in the bin: the
-orchestrator's call). Collisions — a contact of the robot, while moving between poses, with a
+The runner's **claim**: placed when the gripper still held the object over the bin, released it
+there and came up without it (its fingers touch nothing after the rise). Collisions — a contact of the robot, while moving between poses, with a
 body it does not hold — are recorded apart; a successful attempt is placed without one. The world's truth is judged elsewhere (the orchestrator) and never read here.
 """
 from __future__ import annotations
@@ -421,6 +420,11 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                                                                         float(z_low - _lowest_point(validator, arm.q(), attach))))
     if rise is not None:  # up and away from what lies in the bin before turning home
         run(Step.arm("rise", straight(rise, spec, scale, blend)))
+    after = gripper_state(world, execution_config)
+    if after.holding_body is not None or after.holding:  # wedged between the open fingers: came up with them
+        out.placed = False
+        out.reason = "the object stayed in the hand after the release"
+        out.dropped_in_transfer = False
     go_home(exclude=(target,))
     if out.collisions:
         out.reason = "collision: " + out.collisions[0]

@@ -133,7 +133,7 @@ def summarise(per_round: list[dict], attempts: list[dict]) -> dict:
                                   "std": float(np.std(makespan_10)) if makespan_10 else None},
             "compute_per_object_s": _median([a["compute_ms"] / 1000 for a in attempts]),
             "twin_per_object_s": _median([a["twin_ms"] / 1000 for a in attempts]),
-            "motion_per_object_s": _median([a["motion_s"] for a in attempts]),
+            "motion_per_object_s": _median([a["motion_s"] for a in attempts if a["motion_s"] > 0]),  # executed
             "stage_median_ms": {k: _median([a["timings_ms"].get(k) for a in attempts])
                                 for k in ("perception", "twin", "sampling", "validation", "planning")},
             "failure_reasons": reasons}
