@@ -33,8 +33,9 @@ Outcomes and the truth
 ----------------------
 The runner's judgement (``outcome.json`` ``placed``) is what the robot observed
 (:mod:`app.pick`). The world's truth is read only here and only for evaluation: after each attempt
-the true objects inside the bin (their true mesh's centroid in the bin's inner volume,
-:meth:`robot.scene.StaticScene.inside_bin`) — ``outcome.json`` ``truth`` — and at the end
+the true objects inside the bin (their base-link origin in the bin's inner volume up to 5 cm above
+the rim, :meth:`robot.scene.StaticScene.inside_bin`, as the record tools' ``eval_session.py``
+counts them) — ``outcome.json`` ``truth`` — and at the end
 ``summary.json`` counts both, listing every disagreement.
 
 summary.json: ``attempts`` (pick attempts: grasps sought for a target), ``successes`` (placed, as
@@ -148,7 +149,10 @@ class _TruthJudge:
         return T[:3, :3] @ self._local[name] + T[:3, 3]
 
     def in_bin(self) -> set[str]:
-        return {n for n in self.world.objects if self.world.scene.inside_bin(self._centroid(n))}
+        """The true objects whose base-link origin lies in the bin's inner volume (up to 5 cm
+        above its rim): the criterion of the record tools' eval_session.py, so that both count
+        the same objects (an object leaning on a wall may have its centroid over the wall)."""
+        return {n for n in self.world.objects if self.world.scene.inside_bin(self.world.object_pose(n)[:3, 3])}
 
     def nearest(self, point) -> tuple[str | None, float]:
         best, dist = None, np.inf

@@ -43,11 +43,12 @@ class StaticScene:
         return {**pose_dict(self.T_world_bin), "inner_extents": [float(v) for v in self.bin_inner_extents]}
 
     def inside_bin(self, position) -> bool:
-        """Whether a world point lies inside the bin's inner volume (up to 5 cm above its rim)."""
+        """Whether a world point lies inside the bin's inner volume (from 5 cm below its floor,
+        where an object's origin may sit, to 5 cm above its rim)."""
         local = np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float), 1.0]
         half = self.bin_inner_extents / 2
         return bool(abs(local[0]) <= half[0] and abs(local[1]) <= half[1]
-                    and -0.02 <= local[2] <= self.bin_inner_extents[2] + 0.05)
+                    and -0.05 <= local[2] <= self.bin_inner_extents[2] + 0.05)
 
 
 def build_static_scene(world_config) -> StaticScene:
