@@ -63,6 +63,7 @@ import numpy as np
 from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
+from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
 from grasping.validation import GraspValidator
@@ -127,13 +128,6 @@ class Track:
     history: list = field(default_factory=list)
 
 
-def _stats(values) -> dict:
-    v = np.asarray([x for x in values if x is not None], float)
-    if not len(v):
-        return {"mean": None, "std": None, "median": None, "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)), "n": int(len(v))}
-
-
 class _TruthJudge:
     """The world's truth, for evaluation only: which true objects lie in the bin, and which true
     object a perceived one is."""
@@ -175,7 +169,6 @@ class Runner:
         self.exec_cfg: ExecutionConfig = config.execution
         self.tracks: list[Track] = []
         self.perceived: dict[str, PerceivedObject] = {}
-        self.object_frame: dict[str, str] = {}
         self.n_objects = 0
         self.n_frames = 0
         self.sequence = 0
@@ -247,7 +240,6 @@ class Runner:
             self.n_objects += 1
             ids.append(oid)
             self.perceived[oid] = p
-            self.object_frame[oid] = self.fid
             if p.ok:
                 t = time.perf_counter()
                 bounds = np.asarray(p.registered.mesh.bounds)
@@ -399,13 +391,13 @@ class Runner:
             # changes it as much as one that lands in it (measured: both happen)
             res.bin_change_px = self._bin_change()
         share = self.frame_cost_ms.get(oid, {})
-        compute_ms = res.compute_ms + share.get("perception", 0.0)
-        self.compute_s += res.compute_ms / 1000
+        self.compute_s += res.compute_ms / 1000  # its frame's perception was counted with the frame
         self.motion_s += res.motion_s
         after = self.judge.in_bin()
         new_in_bin = sorted(after - before)
         truth_placed = truth_name in new_in_bin
         res.timings_ms = {**share, **res.timings_ms}
+        compute_ms = res.compute_ms  # now with its share of the frame's perception
         self._record_attempt(oid, track, res, seq, truth_name, truth_dist, new_in_bin, truth_placed)
         row = {"object": oid, "track": track.id, "attempt": track.attempts, "sequence": seq if res.steps else None,
                "picked": res.picked, "placed": res.placed, "reason": res.reason, "truth_object": truth_name,
@@ -515,13 +507,13 @@ class Runner:
             "percent_cleared": 100.0 * len(in_bin) / n_table if n_table else None,
             "disagreements": disagreements, "agreement": (len(rows) - len(disagreements)) / len(rows) if rows else None,
             "makespan_s": self.compute_s + self.motion_s, "compute_s": self.compute_s, "motion_s": self.motion_s,
-            "compute_per_object_s": _stats([r["compute_ms"] / 1000 for r in rows]),
-            "twin_per_object_s": _stats([r["twin_ms"] / 1000 for r in rows]),
+            "compute_per_object_s": describe([r["compute_ms"] / 1000 for r in rows]),
+            "twin_per_object_s": describe([r["twin_ms"] / 1000 for r in rows]),
             "frames": self.n_frames, "objects_perceived": self.n_objects,
             "tracks": [{"track": t.id, "attempts": t.attempts, "placed": t.placed, "gone": t.gone,
                         "objects": t.history} for t in self.tracks],
             "failures": [{k: r[k] for k in ("object", "track", "attempt", "reason")} for r in rows if not r["success"]],
-            "stages_ms": {k: _stats(v) for k, v in self.stage_ms.items()},
+            "stages_ms": {k: describe(v) for k, v in self.stage_ms.items()},
             "setup_s": self.setup_s,
         }
 

@@ -32,6 +32,7 @@ body it does not hold — are recorded apart; a successful attempt is placed wit
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,10 +41,10 @@ from scipy.spatial.transform import Rotation
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
 from robot.collision import CollisionScene, RobotCollisionModel
-from robot.execution import ExecutionConfig, gripper_state
+from robot.execution import ExecutionConfig, gripper_state, path_trajectory
 from robot.motion import plan_motion
-from robot.planning import Trajectory, time_parameterize
-from robot.steps import Step, StepOutcome, execute_step
+from robot.planning import Trajectory
+from robot.steps import Step, StepOutcome, execute_step, total_duration
 
 #: Steps during which a robot contact with a body it does not hold counts as a collision.
 FREE_MOTION_STEPS = ("to_pregrasp", "transfer", "lower_into_bin", "rise", "home")
@@ -79,15 +80,27 @@ class MotionPlanner:
         """(planning scene grown by ``margin`` (default ``planning.collision_margin``), exact scene):
         table, bin and every twin body but ``exclude``."""
         margin = self.config.collision_margin if margin is None else margin
-        planning = CollisionScene.from_static_scene(twin.scene, margin=margin)
-        exact = CollisionScene.from_static_scene(twin.scene)
-        for name in twin.names:
-            if name in exclude:
-                continue
-            mesh, T = twin.collision_mesh(name), twin.body_pose(name)
-            planning.add_mesh(name, mesh, T)
-            exact.add_mesh(name, mesh, T)
+        planning, exact = twin.collision_scenes((margin, 0.0), exclude)
         return planning, exact
+
+    def scene(self, twin, exclude=(), margin: float | None = None) -> CollisionScene:
+        """The planning scene of :meth:`scenes` alone (state checks need no exact twin)."""
+        return twin.collision_scenes((self.config.collision_margin if margin is None else margin,), exclude)[0]
+
+    @contextmanager
+    def _configured(self, scene: CollisionScene, drive: float | None = None, attach=None):
+        """The collision model checking against ``scene``, the gripper at ``drive`` (default open),
+        ``attach = (name, mesh, T_tcp_object)`` carried inside the block."""
+        model = self.model
+        model.scene = scene
+        model.set_gripper(self.spec.gripper.open if drive is None else drive)
+        if attach is not None:
+            model.attach(*attach)
+        try:
+            yield model
+        finally:
+            if attach is not None:
+                model.detach()
 
     def plan(self, twin, start, goal, *, rng, exclude=(), drive: float | None = None,
              attach: tuple[str, object, np.ndarray] | None = None, margin: float | None = None,
@@ -97,13 +110,8 @@ class MotionPlanner:
         the scene grown by ``margin`` (default ``planning.collision_margin``), timed at
         ``speed_scale`` of the planning velocity and acceleration limits."""
         t0 = time.perf_counter()
-        model = self.model
         planning, exact = self.scenes(twin, exclude, margin)
-        model.scene = planning
-        model.set_gripper(self.spec.gripper.open if drive is None else drive)
-        if attach is not None:
-            model.attach(*attach)
-        try:
+        with self._configured(planning, drive, attach) as model:
             res, traj = plan_motion(model, np.asarray(start, float), np.asarray(goal, float), self.config, rng=rng,
                                     vel_limits=speed_scale * self.spec.max_velocity,
                                     acc_limits=speed_scale * self.spec.max_acceleration, check_scene=exact)
@@ -112,32 +120,35 @@ class MotionPlanner:
                 if traj is None and f"{which} state is invalid" in reason:
                     pairs = model.collisions(np.asarray(q, float))
                     reason += f"; {which}: " + (", ".join(f"{a}-{b}" for a, b in pairs[:4]) or "outside the limits")
-        finally:
-            if attach is not None:
-                model.detach()
         return PlannedMotion(traj, "" if traj is not None else reason, time.perf_counter() - t0)
 
     def colliding(self, twin, q: np.ndarray, *, only) -> list[tuple[str, str]]:
         """Colliding pairs at ``q`` (n,) between the robot (open gripper) and the twin bodies
         named in ``only`` (exact geometry, no margin)."""
-        model = self.model
-        model.scene, _ = self.scenes(twin, exclude=[n for n in twin.names if n not in only], margin=0.0)
-        model.set_gripper(self.spec.gripper.open)
-        return [p for p in model.collisions(np.asarray(q, float)) if set(p) & set(only)]
+        scene = self.scene(twin, exclude=[n for n in twin.names if n not in only], margin=0.0)
+        with self._configured(scene) as model:
+            return [p for p in model.collisions(np.asarray(q, float)) if set(p) & set(only)]
+
+    def valid_in(self, scene: CollisionScene, Q: np.ndarray, *, drive: float | None = None,
+                 attach=None) -> np.ndarray:
+        """(m,) bool: which configurations (m, n) are valid in ``scene`` (from :meth:`scene`)."""
+        with self._configured(scene, drive, attach) as model:
+            return np.array([model.is_valid(q) for q in Q], bool)
 
     def valid_with(self, twin, Q: np.ndarray, *, exclude=(), drive: float | None = None,
                    attach=None, margin: float | None = None) -> np.ndarray:
         """(m,) bool: which configurations (m, n) are valid in the planning scene."""
-        model = self.model
-        model.scene, _ = self.scenes(twin, exclude, margin)
-        model.set_gripper(self.spec.gripper.open if drive is None else drive)
-        if attach is not None:
-            model.attach(*attach)
-        try:
-            return np.array([model.is_valid(q) for q in Q], bool)
-        finally:
-            if attach is not None:
-                model.detach()
+        return self.valid_in(self.scene(twin, exclude, margin), Q, drive=drive, attach=attach)
+
+
+#: The stages "compute per object" counts: the attempt's share of its frame's perception (added by
+#: the orchestrator), grasp sampling and validation, planning; the twin bodies are counted apart.
+COMPUTE_STAGES = ("perception", "sampling", "validation", "planning")
+
+
+def compute_ms(timings_ms: dict) -> float:
+    """The compute time (ms) of an attempt's ``timings_ms``: the sum over :data:`COMPUTE_STAGES`."""
+    return float(sum(timings_ms.get(k, 0.0) for k in COMPUTE_STAGES))
 
 
 @dataclass
@@ -166,7 +177,6 @@ class AttemptResult:
     collisions: list = field(default_factory=list)
     q_start: np.ndarray | None = None
     gripper_start: float = 0.0
-    dropped_in_transfer: bool = False
     bin_change_px: int | None = None  # set by the orchestrator from the frame after the attempt
     frame_after: str | None = None  # the frame the orchestrator captured after it
     gripper_command: tuple | None = None  # the gripper's set point (drive, force) when it began
@@ -175,18 +185,14 @@ class AttemptResult:
 
     @property
     def motion_s(self) -> float:
-        return float(sum(o.duration_s for o in self.outcomes))
+        return total_duration(self.outcomes)
 
     @property
     def compute_ms(self) -> float:
-        return float(sum(self.timings_ms.get(k, 0.0) for k in ("sampling", "validation", "planning")))
+        """Compute time (ms) in ``timings_ms`` (see :func:`compute_ms`)."""
+        return compute_ms(self.timings_ms)
 
 
-def straight(path: np.ndarray, spec, scale: float, blend: float = 0.0) -> Trajectory:
-    """A validated joint path (k, n) timed at ``scale`` of the robot's limits, its corners blended
-    by at most ``blend`` (rad) off the checked path (0: it rests at every state)."""
-    return time_parameterize(np.asarray(path, float), scale * spec.max_velocity, scale * spec.max_acceleration,
-                             blend=blend)
 
 
 #: m, heights tried above the lowest release height over the bin (what lies in it may stick out)
@@ -236,6 +242,7 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
     cfg = validator.config
+    scene = planner.scene(twin, exclude=(target,), margin=margin)  # built once for every batch
     n_ik = 0
     for k in range(0, len(order), PLACE_BATCH):
         targets = np.array([cands[i] for i in order[k:k + PLACE_BATCH]])
@@ -246,7 +253,7 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
         n_ik += len(idx)
         if not len(idx):
             continue
-        valid = planner.valid_with(twin, Q[idx], exclude=(target,), drive=drive, attach=attach, margin=margin)
+        valid = planner.valid_in(scene, Q[idx], drive=drive, attach=attach)
         if valid.any():
             return Q[idx[np.argmax(valid)]], ""
     if not n_ik:
@@ -319,7 +326,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         traj = plan(arm.q(), home, exclude=exclude, drive=drive)
         if traj is None:  # the straight way back, as a real cell's operator would jog it
             out.notes.append("home: no plan, moved straight")
-            traj = straight(np.array([arm.q(), home]), spec, run_config.approach_speed_scale)
+            traj = path_trajectory(spec, np.array([arm.q(), home]), run_config.approach_speed_scale)
         run(Step.arm("home", traj))
 
     o = run(Step.arm("to_pregrasp", to_pre))
@@ -328,17 +335,17 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         go_home()
         return out
     scale, blend = run_config.approach_speed_scale, run_config.path_blend_rad
-    run(Step.arm("approach", straight(g.approach, spec, scale, blend)))
+    run(Step.arm("approach", path_trajectory(spec, g.approach, scale, blend)))
     close = run(Step.gripper("close"))
     if not close.holding:
         out.reason = "missed: the gripper closed without holding anything"
         run(Step.gripper("open"))
-        run(Step.arm("retreat", straight(g.approach[::-1], spec, scale, blend)))
+        run(Step.arm("retreat", path_trajectory(spec, g.approach[::-1], scale, blend)))
         go_home(exclude=(target,))
         return out
     if close.details.get("holding_body") is not None:
         held_body.append(int(close.details["holding_body"]))
-    run(Step.arm("lift", straight(g.lift_path, spec, scale, blend)))
+    run(Step.arm("lift", path_trajectory(spec, g.lift_path, scale, blend)))
     state = gripper_state(world, execution_config)
     if not state.holding:
         out.reason = "dropped during the lift"
@@ -390,18 +397,17 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if transfer is None:
         out.reason = why
         # put it back down where it was, let go and leave
-        run(Step.arm("lower", straight(g.lift_path[::-1], spec, scale, blend)))
+        run(Step.arm("lower", path_trajectory(spec, g.lift_path[::-1], scale, blend)))
         run(Step.gripper("open"))
-        run(Step.arm("retreat", straight(g.approach[::-1], spec, scale, blend)))
+        run(Step.arm("retreat", path_trajectory(spec, g.approach[::-1], scale, blend)))
         go_home(exclude=(target,))
         return out
     if higher is not None:
-        run(Step.arm("lift_higher", straight(higher, spec, scale, blend)))
+        run(Step.arm("lift_higher", path_trajectory(spec, higher, scale, blend)))
     o = run(Step.arm("transfer", transfer, carrying=target))
     state = gripper_state(world, execution_config)
     if not state.holding:
         out.reason = "dropped during the transfer" + (f" ({o.reason})" if o.reason else "")
-        out.dropped_in_transfer = True  # perhaps into the bin: the next frame tells (the orchestrator)
         run(Step.gripper("open"))
         go_home(exclude=(target,))
         return out
@@ -412,19 +418,18 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     down = descent_into_bin(planner, validator, twin, q_above, target=target, attach=attach, drive=state.drive,
                             depth=z_low - floor - run_config.release_height)
     if down is not None:
-        o = run(Step.arm("lower_into_bin", straight(down, spec, scale, blend), carrying=target))
+        o = run(Step.arm("lower_into_bin", path_trajectory(spec, down, scale, blend), carrying=target))
     out.T_world_released = validator.ik.tcp(arm.q()[None])[0] @ T_tcp_obj  # where the robot let it go
     run(Step.gripper("open"))
     out.placed = True  # released in the bin, holding it until then
     rise = _straight_up(validator, arm.q(), run_config.release_rise + (0.0 if down is None else
                                                                         float(z_low - _lowest_point(validator, arm.q(), attach))))
     if rise is not None:  # up and away from what lies in the bin before turning home
-        run(Step.arm("rise", straight(rise, spec, scale, blend)))
+        run(Step.arm("rise", path_trajectory(spec, rise, scale, blend)))
     after = gripper_state(world, execution_config)
     if after.holding_body is not None or after.holding:  # wedged between the open fingers: came up with them
         out.placed = False
         out.reason = "the object stayed in the hand after the release"
-        out.dropped_in_transfer = False
     go_home(exclude=(target,))
     if out.collisions:
         out.reason = "collision: " + out.collisions[0]

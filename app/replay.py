@@ -231,12 +231,10 @@ def rebuild_world(rec: Record, frame: str = "000") -> tuple[World, str]:
             if np.abs(T_rec - world.scene.T_world_bin).max() > 1e-6:
                 raise RecordError(f"{rec.root / 'truth.json'}: the bin at {T_rec[:3, 3].round(4).tolist()} is not where "
                                   f"the record's config puts it ({world.scene.T_world_bin[:3, 3].round(4).tolist()})")
-        for o in rec.truth["objects"]:  # those on the table by ``frame``, in the run's order
-            if first_frame(o) > frame:
-                continue
-            urdf = truth_urdf(rec.root, o["urdf"])
-            model = ObjectModel(urdf.parent.name, urdf, float(o["global_scaling"]))
-            obj = world.add_object(model, dict_to_matrix(o["poses"][first_frame(o)]), name=o["name"])
+        truth = {o["name"]: o for o in rec.truth["objects"]}
+        for model, name in _models_by_frame(rec, frame):  # those on the table by ``frame``, in the run's order
+            o = truth[name]
+            obj = world.add_object(model, dict_to_matrix(o["poses"][first_frame(o)]), name=name)
             world.client.changeDynamics(obj.body, -1, activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING)
         state = rec.root / WORLD_STATE
         if state.is_file():

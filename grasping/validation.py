@@ -331,14 +331,7 @@ class GraspValidator:
         """(environment without the target, environment with it, both grown by the margin; the
         target's exact convex FCL objects by name) from the twin's current state."""
         m = self.config.collision_margin
-        env = CollisionScene.from_static_scene(twin.scene, m)
-        full = CollisionScene.from_static_scene(twin.scene, m)
-        for name in twin.names:
-            T = twin.body_pose(name)
-            if name != target:
-                mesh = twin.collision_mesh(name)
-                env.add_mesh(name, mesh, T)
-                full.add_mesh(name, mesh, T)
+        env, full = twin.collision_scenes((m, m), exclude=(target,))
         full.add_mesh(target, twin.collision_mesh(target), twin.body_pose(target))
         target_objs = {target: twin.fcl_objects()[target]}
         return env, full, target_objs

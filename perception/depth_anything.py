@@ -37,7 +37,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from perception.models import BackendUnavailable, GpuPeak, require, resolve_weights, torch_device
+from perception.models import (BackendUnavailable, DevicePreference, GpuPeak, device_field, require,
+                               resolve_weights, torch_device)
 from perception.params import spec as _spec
 
 NAME = "depth_anything_v2"
@@ -56,8 +57,7 @@ class DepthAnythingConfig:
         doc="folder of downloaded models, looked in before the Hugging Face cache ('' : the cache only)"))
     allow_download: bool = field(default=False, metadata=_spec(
         doc="let huggingface_hub download missing weights (off: local files only; HF_HUB_OFFLINE wins)"))
-    device: Literal["auto", "cpu", "cuda", "cuda:float16", "cuda:float32"] = field(default="auto", metadata=_spec(
-        doc="auto: CUDA in float16 when available, else the CPU in float32"))
+    device: DevicePreference = device_field()
     kind: Literal["auto", "metric", "relative"] = field(default="auto", metadata=_spec(
         doc="metric: median-ratio alignment; relative: scale and shift in inverse depth; auto: the checkpoint's depth_estimation_type"))
 

@@ -28,7 +28,12 @@ import os
 import re
 import sys
 import time
+import typing
+from dataclasses import field
 from pathlib import Path
+from typing import Literal
+
+from perception.params import spec
 
 #: what ``pip install`` needs when a module of the extra is missing (module -> distribution)
 _DISTRIBUTIONS = {"huggingface_hub": "huggingface-hub"}
@@ -36,7 +41,15 @@ _DISTRIBUTIONS = {"huggingface_hub": "huggingface-hub"}
 #: a Hugging Face repository id: ``name`` or ``owner/name`` of letters, digits, ``-_.``
 _HF_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*(/[A-Za-z0-9][A-Za-z0-9_.\-]*)?$")
 
-DEVICE_PREFERENCES = ("auto", "cpu", "cuda", "cuda:float16", "cuda:float32")
+#: A model backend's ``device`` setting: auto (CUDA in float16 when available, else the CPU in
+#: float32), or one of these explicitly.
+DevicePreference = Literal["auto", "cpu", "cuda", "cuda:float16", "cuda:float32"]
+DEVICE_PREFERENCES = typing.get_args(DevicePreference)
+
+
+def device_field():
+    """The ``device`` field of a model backend's config dataclass."""
+    return field(default="auto", metadata=spec(doc="auto: CUDA in float16 when available, else the CPU in float32"))
 
 
 class BackendUnavailable(RuntimeError):

@@ -322,10 +322,16 @@ def move_to(world, q: np.ndarray, config: ExecutionConfig = ExecutionConfig(), *
         raise ValueError(f"move_to: q must be {arm.dof} finite joint values, got {q.tolist()}")
     if not arm.within_limits(q):
         raise ValueError(f"move_to: q {np.round(q, 4).tolist()} is outside the joint limits")
-    s = config.move_speed_scale
-    traj = time_parameterize(np.array([arm.q(), q]), s * arm.spec.max_velocity, s * arm.spec.max_acceleration,
-                             blend=0.0)
+    traj = path_trajectory(arm.spec, np.array([arm.q(), q]), config.move_speed_scale)
     return execute_trajectory(world, traj, config, **kwargs)
+
+
+def path_trajectory(spec, path: np.ndarray, speed_scale: float, blend: float = 0.0) -> Trajectory:
+    """A joint path (k, n) rad timed at ``speed_scale`` of the robot's velocity and acceleration
+    limits (``spec``: robot.arm.RobotSpec), its corners blended by at most ``blend`` rad off the
+    path (0: it rests at every state)."""
+    return time_parameterize(np.asarray(path, float), speed_scale * spec.max_velocity,
+                             speed_scale * spec.max_acceleration, blend=blend)
 
 
 def follow_path(world, path: np.ndarray, config: ExecutionConfig = ExecutionConfig(), **kwargs) -> ExecutionResult:
@@ -340,9 +346,7 @@ def follow_path(world, path: np.ndarray, config: ExecutionConfig = ExecutionConf
         raise ValueError(f"follow_path: path must be (k, {arm.dof}) finite joint values, got shape {path.shape}")
     if len(path) == 1:
         return move_to(world, path[0], config, **kwargs)
-    s = config.move_speed_scale
-    traj = time_parameterize(path, s * arm.spec.max_velocity, s * arm.spec.max_acceleration,
-                             blend=config.path_blend_rad)
+    traj = path_trajectory(arm.spec, path, config.move_speed_scale, config.path_blend_rad)
     return execute_trajectory(world, traj, config, **kwargs)
 
 

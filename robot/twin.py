@@ -47,6 +47,7 @@ import pybullet
 import trimesh
 
 from robot.bodies import BodyError, TwinBody, read_obj_parts
+from robot.collision import CollisionScene
 from robot.world import Simulation
 
 EVENTS = ("added", "removed", "moved")
@@ -221,6 +222,18 @@ class Twin(Simulation):
     def _notify(self, event: str, name: str) -> None:
         for cb in self._observers:
             cb(event, name)
+
+    def collision_scenes(self, margins, exclude=()) -> list[CollisionScene]:
+        """One :class:`robot.collision.CollisionScene` per margin (m): the table, the bin and every
+        body but those named in ``exclude``, at their current poses (each body's mesh read once)."""
+        scenes = [CollisionScene.from_static_scene(self.scene, margin=m) for m in margins]
+        for name in self.names:
+            if name in exclude:
+                continue
+            mesh, T = self.collision_mesh(name), self.body_pose(name)
+            for sc in scenes:
+                sc.add_mesh(name, mesh, T)
+        return scenes
 
     def fcl_objects(self) -> dict[str, list[fcl.CollisionObject]]:
         """Per body, one ``fcl.CollisionObject`` per convex part at the body's current pose

@@ -23,6 +23,7 @@ import numpy as np
 from app.orchestrator import robot_info
 from app.perceive import STAGES, perceive, record_perceived
 from app.record import SessionWriter, frame_id, object_id, write_json_atomic
+from app.stats import describe
 from perception.metrics import surface_metrics
 from perception.transforms import dict_to_matrix
 from robot.objects import ObjectModel
@@ -151,14 +152,6 @@ def hard_cases(config, models: list[ObjectModel], *, trials: int, seed: int, out
     return rows
 
 
-def _stats(values) -> dict:
-    v = np.asarray([x for x in values if x is not None], float)
-    if len(v) == 0:
-        return {"mean": None, "std": None, "median": None, "max": None, "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)), "max": float(v.max()),
-            "n": int(len(v))}
-
-
 def summarise(rows: list[dict]) -> dict:
     """Per-object and overall figures of a list of evaluated rows."""
     by_obj: dict[str, list[dict]] = {}
@@ -166,13 +159,13 @@ def summarise(rows: list[dict]) -> dict:
         by_obj.setdefault(r["object"], []).append(r)
 
     def block(rs):
-        out = {k: _stats([r.get(k) for r in rs]) for k in ("chamfer_mm", "f_2cm", "f_5mm", "mask_iou")}
+        out = {k: describe([r.get(k) for r in rs]) for k in ("chamfer_mm", "f_2cm", "f_5mm", "mask_iou")}
         for stage in (*STAGES, "total"):
-            out[f"{stage}_ms"] = _stats([r.get("timings_ms", {}).get(stage) for r in rs])
+            out[f"{stage}_ms"] = describe([r.get("timings_ms", {}).get(stage) for r in rs])
         out["detected_rate"] = float(np.mean([r["detected"] for r in rs]))
         out["ok_rate"] = float(np.mean([r["ok"] for r in rs]))
-        out["peak_mb"] = _stats([r.get("peak_mb") for r in rs])
-        out["gpu_peak_mb"] = _stats([r.get("gpu_peak_mb") for r in rs])
+        out["peak_mb"] = describe([r.get("peak_mb") for r in rs])
+        out["gpu_peak_mb"] = describe([r.get("gpu_peak_mb") for r in rs])
         return out
     return {"per_object": {k: block(v) for k, v in sorted(by_obj.items())}, "mean": block(rows), "n": len(rows)}
 

@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from app.orchestrator import run_session
+from app.pick import compute_ms
 from app.record import SessionReader, write_json_atomic
 from robot.world import PlacementError
 
@@ -107,7 +108,7 @@ def _attempt_rows(folder: Path) -> list[dict]:
                      "collided": bool(o.get("collisions")),
                      "truth_placed": o["truth"]["in_bin"], "truth_object": o["truth"]["object"],
                      "reason": o["reason"], "timings_ms": t,
-                     "compute_ms": sum(t.get(k, 0.0) for k in ("perception", "sampling", "validation", "planning")),
+                     "compute_ms": compute_ms(t),
                      "twin_ms": t.get("twin", 0.0), "motion_s": o.get("motion_s", 0.0)})
     return rows
 

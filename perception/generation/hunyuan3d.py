@@ -66,6 +66,7 @@ import trimesh
 from scipy import ndimage
 
 from perception.generation.observation import Observation
+from perception.models import DevicePreference, device_field
 from perception.params import spec as _spec
 from perception.types import GeneratedMesh
 
@@ -90,8 +91,7 @@ class Hunyuan3DConfig:
         doc="weights file model.<variant>.safetensors; empty: model.safetensors"))
     allow_download: bool = field(default=False, metadata=_spec(
         doc="download the two subfolders into the Hugging Face cache when they are not local (HF_HUB_OFFLINE still wins)"))
-    device: Literal["auto", "cpu", "cuda", "cuda:float16", "cuda:float32"] = field(default="auto", metadata=_spec(
-        doc="auto: CUDA in float16 when available, else the CPU in float32"))
+    device: DevicePreference = device_field()
     steps: int = field(default=5, metadata=_spec("", 1, 200, "flow-matching steps: 3-5 for the distilled turbo DiT, 50 for the base one"))
     guidance_scale: float = field(default=5.0, metadata=_spec(
         "", 0.0, 50.0, "classifier-free guidance (the turbo DiT takes it as an embedded input instead)"))

@@ -43,7 +43,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from perception.models import BackendUnavailable, GpuPeak, require, resolve_weights, torch_device
+from perception.models import (BackendUnavailable, DevicePreference, GpuPeak, device_field, require,
+                               resolve_weights, torch_device)
 from perception.params import spec as _spec
 from perception.segmentation import SegmentationResult
 from perception.segmentation.geometric import GeometricConfig, check_workspace, fit_table_plane
@@ -68,8 +69,7 @@ class Florence2Sam2Config:
         doc="folder of downloaded models, looked in before the Hugging Face cache ('' : the cache only)"))
     allow_download: bool = field(default=False, metadata=_spec(
         doc="let huggingface_hub download missing weights (off: local files only; HF_HUB_OFFLINE wins)"))
-    device: Literal["auto", "cpu", "cuda", "cuda:float16", "cuda:float32"] = field(default="auto", metadata=_spec(
-        doc="auto: CUDA in float16 when available, else the CPU in float32"))
+    device: DevicePreference = device_field()
     task: Literal["od", "grounding"] = field(default="od", metadata=_spec(
         doc="od: <OD> boxes, the prompt selects by label and attributes; grounding: the prompt is Florence-2's phrase"))
     num_beams: int = field(default=3, metadata=_spec("", 1, 16, "beam width of Florence-2's generation"))
