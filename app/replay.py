@@ -86,6 +86,9 @@ def record_config(meta: dict, path: Path, overrides: list[str] | None = None) ->
     cfg = meta.get("config")
     if not isinstance(cfg, dict):
         raise RecordError(f"{path}: 'config' must be the resolved config (a mapping)")
+    robot = cfg.get("robot")
+    if isinstance(robot, dict) and "pad_friction" not in robot:  # recorded before the pads had friction
+        cfg = {**cfg, "robot": {**robot, "pad_friction": 0.0, "pad_spinning_friction": 0.0}}
     try:
         config = Config().replace(cfg)
     except ConfigError as e:

@@ -29,6 +29,7 @@ class GripperSpec:
     closed: float
     force: float
     coupling: str = "motors"  # "motors": every joint position-controlled; "gear": gear constraints
+    pads: tuple[str, ...] = ()  # links whose surfaces touch what is grasped (the finger pads)
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def load_robot_spec(name: str, path: Path = ROBOTS_FILE) -> RobotSpec:
             tcp_offset=np.asarray(e["tcp_offset"], float), home=np.asarray(e["home"], float),
             max_velocity=np.asarray(e["max_velocity"], float), max_acceleration=np.asarray(e["max_acceleration"], float),
             gripper=GripperSpec({k: float(v) for k, v in g["joints"].items()}, float(g["open"]), float(g["closed"]),
-                                float(g["force"]), str(g.get("coupling", "motors"))),
+                                float(g["force"]), str(g.get("coupling", "motors")), tuple(g.get("pads", ()))),
             mount_height=float(e.get("mount_height", 0.0)))
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: robot {name!r} entry is malformed ({err!r})") from None
@@ -253,7 +254,27 @@ def mount_arm(client, config, table_height: float) -> Arm:
     rc = config.robot
     T_base = pose_to_matrix([rc.base_position[0], rc.base_position[1], table_height + spec.mount_height],
                             Rotation.from_euler("z", rc.base_yaw).as_quat())
-    return Arm(client, spec, T_base)
+    arm = Arm(client, spec, T_base)
+    set_pad_friction(arm, rc.pad_friction, rc.pad_spinning_friction)
+    return arm
+
+
+def set_pad_friction(arm: Arm, lateral: float, spinning: float) -> None:
+    """Give the finger pads (``gripper.pads`` in urdf/robots.yaml) their friction: ``lateral``
+    (Coulomb coefficient; 0 keeps the URDF's, PyBullet's default 0.5 when it has none) and
+    ``spinning`` (m, torsional friction about the contact normal: a rubber pad's contact patch).
+    PyBullet combines a pair's lateral friction as the product of both bodies' and its spinning
+    friction as each body's spinning times the other's lateral, summed; with the URDF's point
+    contacts and no spinning friction an object pivots freely about the closing axis."""
+    if lateral < 0 or spinning < 0:
+        raise ValueError(f"robot pad friction must be >= 0, got lateral {lateral}, spinning {spinning}")
+    for name in arm.spec.gripper.pads:
+        if name not in arm.link_index:
+            raise ValueError(f"urdf/robots.yaml: robot {arm.spec.name!r} pad link {name!r} is not in {arm.spec.urdf}")
+        kw = {"spinningFriction": spinning}
+        if lateral > 0:
+            kw["lateralFriction"] = lateral
+        arm.client.changeDynamics(arm.body, arm.link_index[name], **kw)
 
 
 def joints_by_index(client, body: int) -> list[tuple]:

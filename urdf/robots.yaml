@@ -2,6 +2,7 @@
 # tcp_offset: the tool centre point (between the fingertips) in the ee_link frame, metres.
 # gripper.joints: joint name -> multiplier of the drive value (PyBullet ignores <mimic>, so the
 #   driver sets every coupled joint itself); gripper.open / closed: drive values (rad or m).
+# gripper.pads: the finger links that touch what is grasped (config robot.pad_friction applies to them).
 # home: arm joint values (rad) out of the camera's view; mount_height: base above the table top (m).
 xarm6:
   urdf: xarm/xarm6_with_gripper.urdf
@@ -18,6 +19,7 @@ xarm6:
     closed: 0.85
     force: 2.5       # N m on the drive joint; the others follow by gear constraints
     coupling: gear
+    pads: [left_finger, right_finger]
   mount_height: 0.0
 panda:
   urdf: franka_panda/panda.urdf
@@ -32,4 +34,5 @@ panda:
     open: 0.04
     closed: 0.0
     force: 40.0
+    pads: [panda_leftfinger, panda_rightfinger]
   mount_height: 0.0

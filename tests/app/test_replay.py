@@ -173,3 +173,14 @@ def test_open_record_orders_attempts_by_sequence(session):
     rec = open_record(session)
     assert [a.sequence for a in rec.attempts] == [0]
     assert [s.name for s in rec.attempts[0].steps][:3] == ["to_pregrasp", "approach", "close"]
+
+
+def test_a_record_from_before_the_pad_friction_replays_with_the_urdfs_pads(tmp_path):
+    from app.config import Config
+    from app.replay import record_config
+    cfg = Config().to_dict()
+    del cfg["robot"]["pad_friction"], cfg["robot"]["pad_spinning_friction"]
+    old = record_config({"config": cfg}, tmp_path / "session.json")
+    assert old.robot.pad_friction == 0.0 and old.robot.pad_spinning_friction == 0.0
+    new = record_config({"config": Config().to_dict()}, tmp_path / "session.json")
+    assert new.robot.pad_friction == Config().robot.pad_friction > 0

@@ -19,7 +19,10 @@ def grid(config):
     ix, iy, _ = b.inner_extents
     for dx in (-ix / 2 + 0.03, 0.0, ix / 2 - 0.03):
         for dy in (-iy / 2 + 0.03, 0.0, iy / 2 - 0.03):
-            yield top_down([b.position[0] + dx, b.position[1] + dy, h + b.inner_extents[2] + 0.25])
+            # the middle 25 cm above the rim, the sides and corners 15 cm (the far corner of the
+            # 40 x 28 cm bin is out of the xArm's reach higher up; the place search goes lower there)
+            up = 0.25 if dx == dy == 0.0 else 0.15
+            yield top_down([b.position[0] + dx, b.position[1] + dy, h + b.inner_extents[2] + up])
 
 
 @pytest.mark.parametrize("robot", ["xarm6", "panda"])
@@ -72,3 +75,28 @@ def test_home_keeps_the_arm_out_of_the_camera_view():
 def test_unknown_robot_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown robot 'ur5'"):
         load_robot_spec("ur5")
+
+
+def test_pads_get_the_configured_friction_and_zero_keeps_the_urdfs():
+    from robot.arm import set_pad_friction
+    config = Config().replace({"robot.pad_friction": 1.2, "robot.pad_spinning_friction": 0.004})
+    with World(config) as world:
+        arm, c = world.arm, world.client
+        pads = [arm.link_index[p] for p in arm.spec.gripper.pads]
+        assert len(pads) == 2
+        for link in pads:
+            info = c.getDynamicsInfo(arm.body, link)
+            assert np.isclose(info[1], 1.2) and np.isclose(info[7], 0.004)
+        other = arm.link_index[arm.spec.ee_link]
+        assert np.isclose(c.getDynamicsInfo(arm.body, other)[1], 0.5)  # the rest keep PyBullet's default
+        set_pad_friction(arm, 0.0, 0.0)
+        assert np.isclose(c.getDynamicsInfo(arm.body, pads[0])[1], 1.2)  # 0: lateral left as it is
+        assert np.isclose(c.getDynamicsInfo(arm.body, pads[0])[7], 0.0)
+        with pytest.raises(ValueError, match="must be >= 0"):
+            set_pad_friction(arm, -1.0, 0.0)
+
+
+def test_every_robot_names_its_pads():
+    for name in ("xarm6", "panda"):
+        spec = load_robot_spec(name)
+        assert len(spec.gripper.pads) == 2

@@ -42,8 +42,8 @@ def box_model(folder) -> ObjectModel:
     return ObjectModel("box", path.resolve())
 
 
-def world_for(robot: str) -> World:
-    world = World(Config().replace({"robot.name": robot}))
+def world_for(robot: str, **settings) -> World:
+    world = World(Config().replace({"robot.name": robot, **settings}))
     world.arm.command(world.arm.spec.home)  # the arm holds home while anything else settles
     return world
 
@@ -197,9 +197,10 @@ def test_follow_path_runs_a_dense_path_to_its_end():
 @pytest.mark.parametrize("squeeze, lifts", [(ExecutionConfig().squeeze_fraction, True), (0.03, False)])
 def test_the_squeeze_holds_a_heavy_box(tmp_path, squeeze, lifts):
     """The gear-coupled xArm gripper (2.5 N m on its drive) lifts a 0.4 kg box (friction 0.5 on
-    0.5) when the squeeze leads the drive by the default fraction of the stroke (the drive pushes at
-    its force limit); a 3 % lead presses too softly and the box slips out."""
-    with world_for("xarm6") as world:
+    the URDF's 0.5 pads, point contacts) when the squeeze leads the drive by the default fraction of
+    the stroke (the drive pushes at its force limit); a 3 % lead presses too softly and the box
+    slips out."""
+    with world_for("xarm6", **{"robot.pad_friction": 0.0, "robot.pad_spinning_friction": 0.0}) as world:
         arm, h = world.arm, world.scene.table_height
         model = box_model(tmp_path)
         model.urdf.write_text(model.urdf.read_text().replace('<mass value="0.2"/>', '<mass value="0.4"/>').replace(
