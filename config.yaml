@@ -8,9 +8,9 @@ world:
   workspace_x: [0.28, 0.58]   # m, x range objects are placed in
   workspace_y: [-0.24, 0.18]  # m, y range objects are placed in
   bin:
-    position: [0.22, 0.40]    # m, x, y of the bin's centre on the table
+    position: [0.22, 0.42]    # m, x, y of the bin's centre on the table
     yaw: 0.0                  # rad
-    inner_extents: [0.28, 0.24, 0.10]  # m, inner length, width, depth
+    inner_extents: [0.40, 0.28, 0.12]  # m, inner length, width, depth (a 40 x 28 cm tote: the dev set's eight objects fit, the hammer lying)
     wall_thickness: 0.01      # m
   time_step: 0.004166666666666667  # s, physics step (1/240)
   gravity: -9.81              # m/s^2, along z
@@ -19,6 +19,8 @@ robot:
   name: xarm6                 # xarm6 (xArm6 with gripper) | panda (Franka Panda); see urdf/robots.yaml
   base_position: [0.0, 0.0]   # m, x, y of the base on the table top
   base_yaw: 0.0               # rad
+  pad_friction: 1.0           # lateral friction of the finger pads (rubber; 0: the URDF's, PyBullet's 0.5); pads listed in urdf/robots.yaml
+  pad_spinning_friction: 0.005  # m, torsional friction of the pads about the contact normal (a ~7 mm contact patch; 0: point contacts)
 
 camera:
   width: 640                  # px
@@ -264,6 +266,7 @@ grasping:
     w_top: 1.0                    # weight: top-down approach (cosine to straight down)
     nms_distance: 0.005           # m, a candidate this close to a better one ...
     nms_angle: 0.2                # rad, ... and this close in approach and closing axis is dropped
+    max_collision_checks: 768     # with the scene check while sampling (run.sample_collision_free), at most this many candidates are checked: fewer grasps rather than seconds of checks where the object is boxed in
   centroid:
     n_candidates: 64              # grasps returned at most
     oversample: 8                 # perturbations drawn per grasp returned (infeasible ones are dropped)
@@ -365,6 +368,8 @@ run:
   max_attempts: 0                 # attempts in all (0: max_attempts_per_object x objects on the table)
   max_frames: 0                   # frames captured at most (0: 2 x max_attempts + 2)
   grasp_candidates: 64            # grasps sampled per attempt
+  sample_collision_free: true     # the sampler keeps only grasps whose gripper clears the twin (neighbours, bin, table), checked as it samples; false: the first grasp_candidates by score, checked afterwards
+  physics_fallback: true          # where no grasp passes the physics trial, try those that gripped and held best in it (the trial is pessimistic); false: give up
   grasp_options: 3                # valid grasps tried (best first) until the motion to one plans
   approach_speed_scale: 0.5       # approach, lift and retreat at this fraction of the robot's limits
   path_blend_rad: 0.01            # rad, corners of the validated approach and lift paths are blended by at most this (0: rest at every state)

@@ -48,9 +48,9 @@ class ConfigError(ValueError):
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class BinConfig:
-    position: tuple[float, float] = field(default=(0.22, 0.40), metadata=spec("m", lo=-2, hi=2, doc="x, y of the bin's centre on the table"))
+    position: tuple[float, float] = field(default=(0.22, 0.42), metadata=spec("m", lo=-2, hi=2, doc="x, y of the bin's centre on the table"))
     yaw: float = field(default=0.0, metadata=spec("rad", lo=-3.1416, hi=3.1416))
-    inner_extents: tuple[float, float, float] = field(default=(0.28, 0.24, 0.10), metadata=spec("m", lo=0.02, hi=1.0))
+    inner_extents: tuple[float, float, float] = field(default=(0.40, 0.28, 0.12), metadata=spec("m", lo=0.02, hi=1.0))
     wall_thickness: float = field(default=0.01, metadata=spec("m", lo=0.002, hi=0.05))
 
 
@@ -71,6 +71,8 @@ class RobotConfig:
     name: Literal["xarm6", "panda"] = field(default="xarm6", metadata=spec(doc="robot model, see urdf/robots.yaml"))
     base_position: tuple[float, float] = field(default=(0.0, 0.0), metadata=spec("m", lo=-2, hi=2, doc="x, y on the table top"))
     base_yaw: float = field(default=0.0, metadata=spec("rad", lo=-3.1416, hi=3.1416))
+    pad_friction: float = field(default=1.0, metadata=spec("", lo=0, hi=5, doc="lateral friction of the finger pads (rubber; 0: the URDF's, PyBullet's 0.5)"))
+    pad_spinning_friction: float = field(default=0.005, metadata=spec("m", lo=0, hi=0.1, doc="torsional friction of the pads about the contact normal (a ~7 mm contact patch; 0: point contacts)"))
 
 
 @dataclass(frozen=True)

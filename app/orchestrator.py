@@ -88,6 +88,8 @@ class RunConfig:
     max_attempts: int = field(default=0, metadata=spec("", 0, 10000, "attempts in all (0: max_attempts_per_object x objects on the table)"))
     max_frames: int = field(default=0, metadata=spec("", 0, 10000, "frames captured at most (0: 2 x max_attempts + 2)"))
     grasp_candidates: int = field(default=64, metadata=spec("", 1, 10000, "grasps sampled per attempt"))
+    sample_collision_free: bool = field(default=True, metadata=spec(doc="the sampler keeps only grasps whose gripper clears the twin (neighbours, bin, table), checked as it samples; false: the first grasp_candidates by score, checked afterwards"))
+    physics_fallback: bool = field(default=True, metadata=spec(doc="where no grasp passes the physics trial, try those that gripped and held best in it (the trial is pessimistic); false: give up"))
     grasp_options: int = field(default=3, metadata=spec("", 1, 100, "valid grasps tried (best first) until the motion to one plans"))
     approach_speed_scale: float = field(default=0.5, metadata=spec("", 0.01, 1.0, "approach, lift and retreat at this fraction of the robot's limits"))
     path_blend_rad: float = field(default=0.01, metadata=spec("rad", 0.0, 0.2, "corners of the validated approach and lift paths are blended by at most this (0: rest at every state)"))

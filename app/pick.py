@@ -276,8 +276,9 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
     # ---- 1. grasps
     t = time.perf_counter()
+    free = validator.collision_free(twin, target) if run_config.sample_collision_free else None
     grasps = sampler(mesh_world, sampler_config, validator.gripper.params(), rng=rng,
-                     table_height=twin.scene.table_height, n=run_config.grasp_candidates)
+                     table_height=twin.scene.table_height, n=run_config.grasp_candidates, is_collision_free=free)
     timings["sampling"] = 1000 * (time.perf_counter() - t)
     out.n_candidates = len(grasps)
     if not grasps:
@@ -287,6 +288,12 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     timings["validation"] = results.seconds * 1000
     out.grasp_results = list(results)
     valid = sorted(results.valid, key=lambda r: -r.grasp.score)
+    if not valid and run_config.physics_fallback:
+        valid = physics_fallback(results)
+        if valid:
+            out.notes.append(f"no grasp passed the physics trial ({_why(results)}); tried the "
+                             f"{min(len(valid), run_config.grasp_options)} that held best in it, "
+                             f"first: {valid[0].reason}")
     if not valid:
         out.reason = f"no valid grasp among {len(grasps)} candidates ({_why(results)})"
         return out
@@ -434,6 +441,20 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if out.collisions:
         out.reason = "collision: " + out.collisions[0]
     return out
+
+
+def physics_fallback(results) -> list:
+    """The candidates that passed the collision and reachability checks and failed only the
+    physics trial after gripping the object, best first: those that lifted and failed the shake,
+    then by how far the object slipped in the hand during the lift. The trial is pessimistic on
+    purpose (its mass is a multiple of the twin's guess), so where nothing passes, these are the
+    grasps most likely to hold in the world; those that never gripped are left out."""
+    def key(r):
+        info = r.info.get("physics") or {}
+        return (0 if "during shake" in r.reason else 1, info.get("lift_slip", np.inf), -r.grasp.score)
+    held = [r for r in results if r.checks["collision"] and r.checks["reachable"] and r.checks["physics"] is False
+            and "lift_slip" in (r.info.get("physics") or {}) and not r.reason.startswith("dropped")]
+    return sorted(held, key=key)
 
 
 def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: float = 0.02) -> np.ndarray | None:

@@ -85,6 +85,7 @@ class AntipodalConfig:
     w_top: float = field(default=1.0, metadata=_spec("", 0.0, 100.0, "weight: top-down approach (cosine to straight down)"))
     nms_distance: float = field(default=0.005, metadata=_spec("m", 0.0, 0.1, "a candidate this close to a better one ..."))
     nms_angle: float = field(default=0.2, metadata=_spec("rad", 0.0, math.pi, "... and this close in approach and closing axis is dropped"))
+    max_collision_checks: int = field(default=768, metadata=_spec("", 1, 1000000, "with is_collision_free (a scene check), at most this many candidates are checked: fewer grasps rather than seconds of checks where the object is boxed in"))
 
     def __post_init__(self) -> None:
         _check_bounds(self)
@@ -349,7 +350,9 @@ def sample_antipodal(mesh: trimesh.Trimesh, config: AntipodalConfig = AntipodalC
     ``clearance_scale``, capped at 1) and top-down (cosine of the approach to straight down,
     floored at 0). Candidates are ray-checked in order of their score bound (full
     clearance) until ``4 n`` are free, then picked by exact score; near-duplicates
-    (``nms_distance``, ``nms_angle``) of a better grasp are dropped.
+    (``nms_distance``, ``nms_angle``) of a better grasp are dropped. With ``is_collision_free``
+    at most ``max_collision_checks`` candidates are checked (fewer grasps are returned rather than
+    sweeping every pair of an object boxed in by its neighbours).
     """
     cfg, n, g = config, _count(n, config.n_candidates), gripper
     obj = _prepare(mesh, table_height, rng)
@@ -388,6 +391,8 @@ def sample_antipodal(mesh: trimesh.Trimesh, config: AntipodalConfig = AntipodalC
 
     def accept(i: int, grasp: Grasp) -> bool:
         if i not in verdicts:
+            if len(verdicts) >= cfg.max_collision_checks:
+                return False
             verdicts[i] = bool(is_collision_free(grasp))
         return verdicts[i]
 
@@ -417,7 +422,7 @@ def sample_antipodal(mesh: trimesh.Trimesh, config: AntipodalConfig = AntipodalC
         order = [i for i in np.argsort(-score, kind="stable") if np.isfinite(score[i])]
         out = _select(order, make, n, accept if is_collision_free is not None else None,
                       close if cfg.nms_distance > 0 else None)
-        if len(out) == n:
+        if len(out) == n or len(verdicts) >= cfg.max_collision_checks:
             break
     return out
 

@@ -336,6 +336,19 @@ class GraspValidator:
         target_objs = {target: twin.fcl_objects()[target]}
         return env, full, target_objs
 
+    def collision_free(self, twin, target: str) -> Callable[[Grasp], bool]:
+        """Check (1) alone, as a sampler's ``is_collision_free``: whether a grasp's open gripper at
+        the grasp and the pre-grasp, and the gripper closing to its width, stay clear of the
+        target and everything else in the twin (scenes built once, from the twin's state now), so
+        that a sampler in clutter returns grasps that do not meet the neighbours."""
+        env, _, target_objs = self.scenes(twin, target)
+
+        def free(grasp: Grasp) -> bool:
+            r = GraspResult(grasp)
+            self._collision(r, env, target_objs)
+            return bool(r.checks["collision"])
+        return free
+
     # ------------------------------------------------------------------ the chain
     def validate(self, grasps: Sequence[Grasp], twin, target_name: str, *, physics: bool = True,
                  progress: Callable[[str], None] | None = None) -> GraspResults:

@@ -48,8 +48,9 @@ def test_default_pipeline_finds_and_reconstructs_both(scene):
     assert len(result.objects) == 2 and all(p.ok for p in result.objects)
     for name in world.objects:
         true = truth_of(world, name)
-        best = max(surface_metrics(p.registered.mesh, true)["f_5mm"] for p in result.objects)
-        assert best > 60, name
+        best = max((surface_metrics(p.registered.mesh, true) for p in result.objects), key=lambda m: m["f_2cm"])
+        # Table I's targets per object: F@2cm >= 92 %, Chamfer <= 5 mm (the lying box: 100 %, 4.7 mm)
+        assert best["f_2cm"] >= 92 and best["chamfer_mm"] <= 5.0, (name, best)
     for p in result.objects:
         assert set(p.timings_ms) == {"segmentation", "depth", "generation", "registration", "total"}
 

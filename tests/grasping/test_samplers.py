@@ -340,3 +340,16 @@ def test_gripper_params_tip_advance_is_checked_and_interpolated():
     assert np.all(GripperParams().advance(np.array([0.01, 0.05])) == 0.0)
     with pytest.raises(ValueError, match="tip_advance"):
         GripperParams(tip_advance=((0.05, 0.01), (0.01, 0.0)))
+
+
+def test_antipodal_checks_at_most_max_collision_checks_candidates():
+    calls = []
+
+    def nothing_is_free(grasp):
+        calls.append(grasp)
+        return False
+
+    cfg = AntipodalConfig(max_collision_checks=40)
+    out = sample_antipodal(_shape("lying_cylinder"), cfg, GRIPPER, rng=np.random.default_rng(0), table_height=TABLE,
+                           n=8, is_collision_free=nothing_is_free)
+    assert out == [] and len(calls) == 40

@@ -230,3 +230,9 @@ def test_the_trial_sets_the_other_bodies_aside_and_puts_them_back(twin, can, res
         assert np.allclose(twin.body_pose("neighbour"), pose, atol=1e-6)  # and back after it
     finally:
         twin.remove_body("neighbour")
+
+
+def test_collision_free_is_the_chains_collision_check(twin, can, validator, candidates, results):
+    free = validator.collision_free(twin, can[0])
+    assert [free(g) for g in candidates] == [bool(r.checks["collision"]) for r in results]
+    assert not free(_grasp(top_down([CAN_XY[0], CAN_XY[1], twin.scene.table_height - 0.01])))  # in the table

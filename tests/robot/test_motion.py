@@ -165,7 +165,7 @@ def test_carrying_an_object_keeps_it_off_the_table_and_obstacles(setup):
     block = trimesh.creation.box((0.12, 0.12, 0.12))
     T_block = pose_to_matrix([0.42, 0.10, h + 0.06], [0, 0, 0, 1])
     start = ik(world, top_down([0.42, -0.20, h + 0.22]))
-    goal = ik(world, top_down([0.42, 0.30, h + 0.22]))
+    goal = ik(world, top_down([0.42, 0.22, h + 0.22]))  # beside the block, short of the bin's wall
     model.scene.add_mesh("block", block, T_block)
     exact.add_mesh("block", block, T_block)
     try:
