@@ -208,8 +208,10 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical; the
     carried footprint centred on the bin, or pushed toward its sides and corners as far as it fits
     (where the middle is taken by what was placed before); its lowest point ``place_clearance``
-    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how far the footprint would overhang
-    the inner walls, then by height, offset from the middle and the turn, and IK'd and checked
+    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how
+    far the footprint would overhang the inner walls, then by how high what the twin has in the bin
+    already rises under the footprint (the lowest free spot first: objects go onto the floor while
+    there is room, not onto each other), by height, offset from the middle and the turn, and IK'd and checked
     (with the object attached, against the twin: the bin, and the bodies placed in it) cheapest
     first. Returns (q or None, reason).
     """
@@ -219,6 +221,7 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     rim_z = (T_bin @ np.array([0, 0, inner[2], 1.0]))[2]
     pts_tcp = transform_points(invert(T_world_tcp_grasp), np.asarray(mesh_world.vertices))
     yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
+    contents = _bin_contents(twin, target, T_bin, inner)
     cands, costs = [], []
     for yaw in yaws:
         R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp_grasp[:3, :3]
@@ -232,12 +235,13 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
                 offset = np.array([ox, oy]) * slack
                 centre_local = (lo + hi) / 2 - offset
                 xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
+                support = _support_height(contents, lo - centre_local, hi - centre_local)
                 for h in PLACE_HEIGHTS:
                     T = np.eye(4)
                     T[:3, :3] = R
                     T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance + h - p[:, 2].min()]
                     cands.append(T)
-                    costs.append(overhang * 10 + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
+                    costs.append(overhang * 10 + support + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
     order = np.argsort(costs, kind="stable")
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
@@ -259,6 +263,29 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     if not n_ik:
         return None, f"no IK solution over the bin for any of {len(cands)} hand poses"
     return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached"
+
+
+def _bin_contents(twin, target: str, T_world_bin: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """(k, 3) vertices of the twin's bodies (but ``target``) over the bin's floor, in the bin's
+    frame (its floor at z = 0)."""
+    half = np.asarray(inner[:2]) / 2
+    T_bin_world = invert(T_world_bin)
+    pts = [np.zeros((0, 3))]
+    for name in twin.names:
+        if name == target:
+            continue
+        p = transform_points(T_bin_world @ twin.body_pose(name), np.asarray(twin.collision_mesh(name).vertices))
+        pts.append(p[(np.abs(p[:, 0]) <= half[0]) & (np.abs(p[:, 1]) <= half[1]) & (p[:, 2] > -0.02)])
+    return np.concatenate(pts)
+
+
+def _support_height(contents: np.ndarray, lo: np.ndarray, hi: np.ndarray, pad: float = 0.01) -> float:
+    """How high (m above the bin's floor) ``contents`` rise under the footprint [lo, hi] (bin xy,
+    grown by ``pad``); 0 where the floor is free."""
+    if not len(contents):
+        return 0.0
+    inside = np.all((contents[:, :2] >= lo - pad) & (contents[:, :2] <= hi + pad), axis=1)
+    return float(max(contents[inside, 2].max(), 0.0)) if inside.any() else 0.0
 
 
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
@@ -459,23 +486,18 @@ def physics_fallback(results) -> list:
 
 def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: float = 0.02) -> np.ndarray | None:
     """IK'd joint path (k, n) moving the TCP straight up by ``height`` (m; negative: down) from
-    ``q``, or None where the IK fails or would jump."""
+    ``q``, or None where the IK fails or would jump (:meth:`robot.ik.BatchIK.track`)."""
     if height == 0:
         return None
     T0 = validator.ik.tcp(np.asarray(q, float)[None])[0]
     n = max(1, int(np.ceil(abs(height) / step)))
-    path = [np.asarray(q, float)]
+    line = np.repeat(T0[None], n + 1, axis=0)
+    line[:, 2, 3] += height * np.arange(n + 1) / n
     cfg = validator.config
-    for k in range(1, n + 1):
-        T = T0.copy()
-        T[2, 3] += height * k / n
-        Q, pe, re = validator.ik.solve(T[None], path[-1][None], max(4, cfg.ik_iterations // 4))
-        if pe[0] > cfg.ik_position_tolerance or re[0] > np.deg2rad(cfg.ik_rotation_tolerance_deg):
-            return None
-        if np.abs(Q[0] - path[-1]).max() > np.deg2rad(cfg.max_joint_jump_deg):
-            return None
-        path.append(Q[0])
-    return np.array(path)
+    (path,), _ = validator.ik.track([line], np.asarray(q, float)[None], max(4, cfg.ik_iterations // 4),
+                                    cfg.ik_position_tolerance, np.deg2rad(cfg.ik_rotation_tolerance_deg),
+                                    np.deg2rad(cfg.max_joint_jump_deg))
+    return path
 
 
 def descent_into_bin(planner: MotionPlanner, validator: GraspValidator, twin, q_above: np.ndarray, *,
