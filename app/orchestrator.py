@@ -35,7 +35,9 @@ The runner's judgement (``outcome.json`` ``placed``) is what the robot observed
 (:mod:`app.pick`). The world's truth is read only here and only for evaluation: after each attempt
 the true objects inside the bin (their base-link origin in the bin's inner volume up to 5 cm above
 the rim, :meth:`robot.scene.StaticScene.inside_bin`, as the record tools' ``eval_session.py``
-counts them) — ``outcome.json`` ``truth`` — and at the end
+counts them), and which true object the attempt was on: the one the gripper closed on (the world
+body both fingers pushed on), else the one whose centroid is nearest the perceived object —
+``outcome.json`` ``truth`` — and at the end
 ``summary.json`` counts both, listing every disagreement.
 
 summary.json: ``attempts`` (pick attempts: grasps sought for a target), ``successes`` (placed, as
@@ -157,6 +159,16 @@ class _TruthJudge:
             if d < dist:
                 best, dist = n, d
         return best, dist
+
+    def held(self, res: AttemptResult) -> str | None:
+        """The true object the gripper closed on in the attempt (the world body both fingers
+        pushed on), or None: which object a pick moved, where the perceived one sat between two
+        (an under-segmented pair is attributed to whichever centroid is nearer)."""
+        for step, outcome in zip(res.steps, res.outcomes):
+            body = outcome.details.get("holding_body") if step.name == "close" else None
+            if body is not None:
+                return next((n for n, o in self.world.objects.items() if o.body == int(body)), None)
+        return None
 
 
 # --------------------------------------------------------------------------- the runner
@@ -364,6 +376,7 @@ class Runner:
         track.attempts += 1
         before = self.judge.in_bin()
         truth_name, truth_dist = self.judge.nearest(track.xy)
+        distances = {n: float(np.linalg.norm(self.judge._centroid(n)[:2] - track.xy[:2])) for n in self.world.objects}
         seq = self.sequence
         self.rec.event("pick", "attempt", object=oid, track=track.id, attempt=track.attempts, sequence=seq)
         name, sampler_fn, scfg = (self.config.grasping.sampler, SAMPLERS[self.config.grasping.sampler],
@@ -395,6 +408,9 @@ class Runner:
         share = self.frame_cost_ms.get(oid, {})
         self.compute_s += res.compute_ms / 1000  # its frame's perception was counted with the frame
         self.motion_s += res.motion_s
+        held = self.judge.held(res)
+        if held is not None:  # the object the hand took, rather than the nearest one
+            truth_name, truth_dist = held, distances.get(held, truth_dist)
         after = self.judge.in_bin()
         new_in_bin = sorted(after - before)
         truth_placed = truth_name in new_in_bin

@@ -167,3 +167,21 @@ def test_batches_are_placed_once_the_table_is_cleared(tmp_path):
     assert "000" in first["poses"] and "000" not in second["poses"]  # not on the table at the start
     s = rec.summary()
     assert s["objects_on_table"] == 2 and s["claimed_placed"] == s["truth_successes"]
+
+
+def test_the_truth_judge_takes_the_object_the_gripper_closed_on():
+    from types import SimpleNamespace
+
+    from app.orchestrator import _TruthJudge
+    from app.pick import AttemptResult
+    from robot.steps import Step, StepOutcome
+    world = SimpleNamespace(objects={"YcbBanana": SimpleNamespace(body=4), "YcbChipsCan": SimpleNamespace(body=7)})
+    judge = _TruthJudge(world)
+    res = AttemptResult()
+    assert judge.held(res) is None  # nothing moved
+    res.steps = [Step.gripper("close"), Step.gripper("open")]
+    res.outcomes = [StepOutcome("close", "gripper", True, 0.1, True, "", {"holding_body": 7}),
+                    StepOutcome("open", "gripper", True, 0.1, False, "", {"holding_body": None})]
+    assert judge.held(res) == "YcbChipsCan"
+    res.outcomes[0] = StepOutcome("close", "gripper", True, 0.1, False, "", {"holding_body": None})
+    assert judge.held(res) is None  # a miss
