@@ -74,7 +74,6 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from grasping.grasp import Grasp
 from perception.params import spec as _spec
@@ -82,13 +81,12 @@ from grasping.gripper import GripperModel
 from perception.transforms import invert, pose_dict
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, close_gripper, follow_path
+from robot.ik import ROT_WEIGHT, BatchIK
 
 __all__ = ["ValidationConfig", "GraspResult", "GraspResults", "GraspValidator", "BatchIK", "validate", "CHECKS"]
 
 #: The checks, in the order they run; each result's ``checks`` has these keys.
 CHECKS = ("collision", "reachable", "physics")
-_ROT_WEIGHT = 0.3  # m per rad: how rotation errors weigh against position errors in the IK
-_IK_MAX_STEP = 0.3  # rad, largest joint change per IK iteration
 
 
 @dataclass(frozen=True)
@@ -205,96 +203,6 @@ def _plain(x):
     if isinstance(x, np.generic):
         return x.item()
     return x
-
-
-# --------------------------------------------------------------------------- batched IK
-class BatchIK:
-    """Damped-least-squares IK for many TCP targets at once, on numpy forward kinematics.
-
-    Parameters
-    ----------
-    kinematics : robot.kinematics.RobotKinematics (mounted at the robot's base)
-    spec : robot.arm.RobotSpec (arm joints, ee_link, tcp_offset)
-    """
-
-    def __init__(self, kinematics, spec):
-        self.kin = kin = kinematics
-        joints = {j.name: j for j in kin.model.joints}
-        arm = [joints[n] for n in spec.arm_joints]
-        self._links = np.array([kin.link_index[j.child] for j in arm] + [kin.link_index[spec.ee_link]])
-        self._axis = np.array([j.axis for j in arm])
-        self._revolute = np.array([j.type in ("revolute", "continuous") for j in arm])
-        self.T_ee_tcp = np.eye(4)
-        self.T_ee_tcp[:3, 3] = spec.tcp_offset
-        self.lower, self.upper = kin.lower.copy(), kin.upper.copy()
-
-    def tcp(self, Q: np.ndarray) -> np.ndarray:
-        """(m, 4, 4) TCP poses at (m, n) configurations."""
-        return self.kin.fk(np.asarray(Q, float), 0.0, self._links[-1:])[:, 0] @ self.T_ee_tcp
-
-    def _jacobian(self, F: np.ndarray, T: np.ndarray, rot_weight: float = 1.0) -> np.ndarray:
-        """(a, 6, n) Jacobian (linear rows, then angular rows times ``rot_weight``) from the joint
-        frames ``F[:, :-1]`` (a, n, 4, 4) and the TCP poses ``T`` (a, 4, 4)."""
-        axes = np.einsum("akij,kj->aki", F[:, :-1, :3, :3], self._axis)  # (a, n, 3) world axes
-        lever = T[:, None, :3, 3] - F[:, :-1, :3, 3]
-        J = np.zeros((len(T), 6, len(self._axis)))
-        rev = self._revolute
-        J[:, :3, rev] = np.transpose(np.cross(axes[:, rev], lever[:, rev]), (0, 2, 1))
-        J[:, 3:, rev] = rot_weight * np.transpose(axes[:, rev], (0, 2, 1))
-        J[:, :3, ~rev] = np.transpose(axes[:, ~rev], (0, 2, 1))
-        return J
-
-    def jacobian(self, Q: np.ndarray) -> np.ndarray:
-        """(m, 6, n) geometric Jacobian of the TCP (linear m/rad, angular rad/rad; world frame)
-        at (m, n) configurations."""
-        F = self.kin.fk(np.asarray(Q, float), 0.0, self._links)
-        return self._jacobian(F, F[:, -1] @ self.T_ee_tcp)
-
-    def errors(self, Q: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(m,) position (m) and rotation (rad) residuals of (m, n) configurations to (m, 4, 4) targets."""
-        T = self.tcp(Q)
-        pe = np.linalg.norm(targets[:, :3, 3] - T[:, :3, 3], axis=1)
-        re = Rotation.from_matrix(targets[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))).magnitude()
-        return pe, re
-
-    def solve(self, targets: np.ndarray, seeds: np.ndarray, iterations: int, pos_tol: float = 5e-4,
-              rot_tol: float = math.radians(0.25)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Iterate from ``seeds`` (m, n) toward ``targets`` (m, 4, 4), each row until within
-        ``pos_tol`` (m) and ``rot_tol`` (rad), clamped to the joint limits.
-
-        Returns (m, n) configurations and their (m,) position and rotation residuals."""
-        targets = np.asarray(targets, float)
-        Q = np.clip(np.array(seeds, float), self.lower, self.upper)
-        m, n = Q.shape
-        active = np.ones(m, bool)
-        pe = np.full(m, np.inf)
-        re = np.full(m, np.inf)
-        eye = np.eye(6)
-        for _ in range(int(iterations) + 1):
-            idx = np.flatnonzero(active)
-            if not len(idx):
-                break
-            F = self.kin.fk(Q[idx], 0.0, self._links)  # (a, n + 1, 4, 4): joint frames and the ee
-            T = F[:, -1] @ self.T_ee_tcp
-            tgt = targets[idx]
-            dp = tgt[:, :3, 3] - T[:, :3, 3]
-            dr = Rotation.from_matrix(tgt[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))).as_rotvec()
-            pe[idx], re[idx] = np.linalg.norm(dp, axis=1), np.linalg.norm(dr, axis=1)
-            done = (pe[idx] <= pos_tol) & (re[idx] <= rot_tol)
-            active[idx[done]] = False
-            keep = ~done
-            if not keep.any() or _ == iterations:
-                break
-            idx, F, T, dp, dr = idx[keep], F[keep], T[keep], dp[keep], dr[keep]
-            J = self._jacobian(F, T, _ROT_WEIGHT)
-            err = np.concatenate([dp, _ROT_WEIGHT * dr], axis=1)
-            lam = 1e-4 + 0.05 * np.minimum(1.0, pe[idx] + _ROT_WEIGHT * re[idx])
-            A = J @ np.transpose(J, (0, 2, 1)) + lam[:, None, None] * eye
-            dq = np.einsum("aji,aj->ai", J, np.linalg.solve(A, err[..., None])[..., 0])
-            step = np.abs(dq).max(axis=1, keepdims=True)
-            dq *= np.minimum(1.0, _IK_MAX_STEP / np.maximum(step, 1e-12))
-            Q[idx] = np.clip(Q[idx] + dq, self.lower, self.upper)
-        return Q, pe, re
 
 
 # --------------------------------------------------------------------------- the validator
@@ -452,7 +360,7 @@ class GraspValidator:
             if not len(miss):
                 break
             q2, pe2, re2 = ik.solve(T_pre[miss], rng.uniform(lo, hi, (len(miss), len(lo))), cfg.ik_iterations)
-            better = pe2 + _ROT_WEIGHT * re2 < pe[miss] + _ROT_WEIGHT * re[miss]
+            better = pe2 + ROT_WEIGHT * re2 < pe[miss] + ROT_WEIGHT * re[miss]
             Q[miss[better]], pe[miss[better]], re[miss[better]] = q2[better], pe2[better], re2[better]
         alive = []
         for i, r in enumerate(results):
@@ -463,38 +371,25 @@ class GraspValidator:
                 r.fail("reachable", f"no IK for pre-grasp ({_off(pe[i], re[i])})")
 
         # approach then lift: every state seeded from the previous, all candidates together
-        joint_paths = {i: [Q[i]] for i in alive}
-        for part in (0, 1):
-            step = 1
-            while True:
-                rows = [i for i in alive if step < len(paths[i][part])]
-                if not rows:
-                    break
-                targets = np.array([paths[i][part][step] for i in rows])
-                seeds = np.array([joint_paths[i][-1] for i in rows])
-                q, pe, re = ik.solve(targets, seeds, max(8, cfg.ik_iterations // 4))
-                for j, i in enumerate(rows):
-                    prev = joint_paths[i][-1]
-                    n_steps = len(paths[i][part]) - 1
-                    if pe[j] > pos_tol or re[j] > rot_tol:
-                        results[i].fail("reachable", _ik_reason(part, step, n_steps, pe[j], re[j]))
-                        alive.remove(i)
-                    elif np.abs(q[j] - prev).max() > jump:
-                        d = math.degrees(np.abs(q[j] - prev).max())
-                        where = f"{100 * step / n_steps:.0f} %"
-                        what = "approach" if part == 0 else "lift"
-                        results[i].fail("reachable", f"{what} IK jumps {d:.0f} deg at {where}")
-                        alive.remove(i)
-                    else:
-                        joint_paths[i].append(q[j])
-                step += 1
-            if part == 0:  # the approach ends at the grasp: split the joint paths there
-                for i in alive:
-                    results[i].approach = np.array(joint_paths[i])
-                    joint_paths[i] = [joint_paths[i][-1]]
+        start = {i: Q[i] for i in alive}
+        for part, what in ((0, "approach"), (1, "lift")):
+            tracked, fails = ik.track([paths[i][part] for i in alive], np.array([start[i] for i in alive]),
+                                      max(8, cfg.ik_iterations // 4), pos_tol, rot_tol, jump)
+            still = []
+            for i, path, f in zip(alive, tracked, fails):
+                n_steps = len(paths[i][part]) - 1
+                if f is None:
+                    setattr(results[i], "approach" if part == 0 else "lift_path", path)
+                    start[i] = path[-1]
+                    still.append(i)
+                elif f.kind == "ik":
+                    results[i].fail("reachable", _ik_reason(part, f.step, n_steps, f.position_error, f.rotation_error))
+                else:
+                    results[i].fail("reachable", f"{what} IK jumps {math.degrees(f.jump):.0f} deg at "
+                                                 f"{100 * f.step / n_steps:.0f} %")
+            alive = still
         for i in alive:
             r = results[i]
-            r.lift_path = np.array(joint_paths[i])
             r.q_pregrasp, r.q_grasp, r.q_lift = r.approach[0], r.approach[-1], r.lift_path[-1]
             pe, re = ik.errors(np.array([r.q_grasp, r.q_lift]), np.array([r.grasp.T_world_tcp, paths[i][1][-1]]))
             r.info["ik_grasp"] = {"position_error": float(pe[0]), "rotation_error_deg": math.degrees(re[0])}
