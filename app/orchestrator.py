@@ -290,7 +290,7 @@ class Runner:
         p = self.perceived[oid]
         if p.registered is not None:
             return np.asarray(p.registered.mesh.bounds.mean(0), float)
-        pts = self.frame.points_world(p.detection.mask)
+        pts, _ = self.frame.points_world(p.detection.mask)
         return pts.mean(0) if len(pts) else np.full(3, np.nan)
 
     def _match(self, ids: list[str], targets: set[int]) -> dict[str, int]:
@@ -359,12 +359,14 @@ class Runner:
 
     # ---- one attempt
     def _clear_bin_beliefs(self) -> None:
-        """Drop bin bodies the arm now stands in: it is there, so they are not (they fell or
-        settled otherwise than where they were let go)."""
+        """Drop bin bodies the arm now stands in or next to (within the planning margin, which
+        would make every plan from here fail): it is there, so they are not (they fell or settled
+        otherwise than where they were let go)."""
         if not self.in_bin:
             return
         q = self.world.arm.q()
-        hit = {name for pair in self.planner.colliding(self.twin, q, only=self.in_bin) for name in pair}
+        hit = {name for pair in self.planner.colliding(self.twin, q, only=self.in_bin,
+                                                       margin=self.planner.config.collision_margin) for name in pair}
         for oid in sorted(self.in_bin & hit):
             self.twin.remove_body(oid)
             self.in_bin.discard(oid)
@@ -607,6 +609,9 @@ def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gu
             while len(order) < n:
                 order += list(rng.permutation(len(models)))
             order = order[:n]
+            # later batches from their own stream: the scenes do not depend on what the runner did
+            # (its sampling, planning), so runs with other settings see the same objects in the same poses
+            batch_rng = np.random.default_rng([seed, 1])
 
             def place_next() -> bool:
                 """Place the next batch of objects on the table; False when all are placed."""
@@ -615,7 +620,7 @@ def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gu
                     return False
                 chosen = [models[k] for k in order[done:done + batch]]
                 progress(f"placing {len(chosen)} objects ({done + len(chosen)} of {n})")
-                names = world.place_objects(chosen, len(chosen), rng, progress=progress)
+                names = world.place_objects(chosen, len(chosen), rng if done == 0 else batch_rng, progress=progress)
                 rec.event("world", "placed", names=names)
                 return True
 

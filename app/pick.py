@@ -122,10 +122,10 @@ class MotionPlanner:
                     reason += f"; {which}: " + (", ".join(f"{a}-{b}" for a, b in pairs[:4]) or "outside the limits")
         return PlannedMotion(traj, "" if traj is not None else reason, time.perf_counter() - t0)
 
-    def colliding(self, twin, q: np.ndarray, *, only) -> list[tuple[str, str]]:
+    def colliding(self, twin, q: np.ndarray, *, only, margin: float = 0.0) -> list[tuple[str, str]]:
         """Colliding pairs at ``q`` (n,) between the robot (open gripper) and the twin bodies
-        named in ``only`` (exact geometry, no margin)."""
-        scene = self.scene(twin, exclude=[n for n in twin.names if n not in only], margin=0.0)
+        named in ``only`` (their geometry grown by ``margin``, m; default exact)."""
+        scene = self.scene(twin, exclude=[n for n in twin.names if n not in only], margin=margin)
         with self._configured(scene) as model:
             return [p for p in model.collisions(np.asarray(q, float)) if set(p) & set(only)]
 
@@ -208,10 +208,8 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical; the
     carried footprint centred on the bin, or pushed toward its sides and corners as far as it fits
     (where the middle is taken by what was placed before); its lowest point ``place_clearance``
-    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how
-    far the footprint would overhang the inner walls, then by how high what the twin has in the bin
-    already rises under the footprint (the lowest free spot first: objects go onto the floor while
-    there is room, not onto each other), by height, offset from the middle and the turn, and IK'd and checked
+    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how far the footprint would overhang
+    the inner walls, then by height, offset from the middle and the turn, and IK'd and checked
     (with the object attached, against the twin: the bin, and the bodies placed in it) cheapest
     first. Returns (q or None, reason).
     """
@@ -221,7 +219,6 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     rim_z = (T_bin @ np.array([0, 0, inner[2], 1.0]))[2]
     pts_tcp = transform_points(invert(T_world_tcp_grasp), np.asarray(mesh_world.vertices))
     yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
-    contents = _bin_contents(twin, target, T_bin, inner)
     cands, costs = [], []
     for yaw in yaws:
         R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp_grasp[:3, :3]
@@ -235,13 +232,12 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
                 offset = np.array([ox, oy]) * slack
                 centre_local = (lo + hi) / 2 - offset
                 xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
-                support = _support_height(contents, lo - centre_local, hi - centre_local)
                 for h in PLACE_HEIGHTS:
                     T = np.eye(4)
                     T[:3, :3] = R
                     T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance + h - p[:, 2].min()]
                     cands.append(T)
-                    costs.append(overhang * 10 + support + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
+                    costs.append(overhang * 10 + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
     order = np.argsort(costs, kind="stable")
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
@@ -263,29 +259,6 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     if not n_ik:
         return None, f"no IK solution over the bin for any of {len(cands)} hand poses"
     return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached"
-
-
-def _bin_contents(twin, target: str, T_world_bin: np.ndarray, inner: np.ndarray) -> np.ndarray:
-    """(k, 3) vertices of the twin's bodies (but ``target``) over the bin's floor, in the bin's
-    frame (its floor at z = 0)."""
-    half = np.asarray(inner[:2]) / 2
-    T_bin_world = invert(T_world_bin)
-    pts = [np.zeros((0, 3))]
-    for name in twin.names:
-        if name == target:
-            continue
-        p = transform_points(T_bin_world @ twin.body_pose(name), np.asarray(twin.collision_mesh(name).vertices))
-        pts.append(p[(np.abs(p[:, 0]) <= half[0]) & (np.abs(p[:, 1]) <= half[1]) & (p[:, 2] > -0.02)])
-    return np.concatenate(pts)
-
-
-def _support_height(contents: np.ndarray, lo: np.ndarray, hi: np.ndarray, pad: float = 0.01) -> float:
-    """How high (m above the bin's floor) ``contents`` rise under the footprint [lo, hi] (bin xy,
-    grown by ``pad``); 0 where the floor is free."""
-    if not len(contents):
-        return 0.0
-    inside = np.all((contents[:, :2] >= lo - pad) & (contents[:, :2] <= hi + pad), axis=1)
-    return float(max(contents[inside, 2].max(), 0.0)) if inside.any() else 0.0
 
 
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,

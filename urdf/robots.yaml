@@ -9,7 +9,7 @@ xarm6:
   arm_joints: [joint1, joint2, joint3, joint4, joint5, joint6]
   ee_link: xarm_gripper_base_link
   tcp_offset: [0.0, 0.0, 0.155]
-  home: [1.5708, -0.5, -0.7, 0.0, 1.2, 0.0]
+  home: [1.5708, -0.8, -0.7, 0.0, 1.5, 0.0]   # TCP at (0, 0.26, 1.06): in front of the bin, 30 cm over its floor
   max_velocity: [3.14, 3.14, 3.14, 3.14, 3.14, 3.14]   # rad/s
   max_acceleration: [5.0, 5.0, 5.0, 5.0, 5.0, 5.0]   # rad/s^2
   gripper:

@@ -138,6 +138,23 @@ def test_a_failing_stage_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
     assert {t["attempts"] for t in s["tracks"]} == {2}
 
 
+def test_objects_that_never_register_are_tracked_by_their_masks_and_skipped(tmp_path, monkeypatch):
+    """Generation failing on every object (no mesh, so no twin body): the tracks are matched by
+    the masks' points, each looked at again up to the attempt limit, and the run ends normally."""
+    import perception.generation as generation
+
+    def no_mesh(*a, **k):
+        raise ValueError("generation: too few points")
+    monkeypatch.setitem(generation.GENERATORS, "completion", no_mesh)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "2", "--seed", "2", "--out", str(out), "--quiet",
+                 "--set", "run.max_attempts_per_object=2"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert rec.meta["status"] == "complete" and s["successes"] == 0
+    assert len(s["tracks"]) == 2 and {t["attempts"] for t in s["tracks"]} == {2}
+
+
 def test_bad_input_is_one_clear_error(tmp_path, capsys):
     assert main(["run", "--objects", str(tmp_path / "none"), "--out", str(tmp_path / "s")]) == 2
     assert "not a folder" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""app/pick.py: the choice of grasps where none passes the physics trial, the place search's support."""
+"""app/pick.py: the choice of grasps where none passes the physics trial."""
 from __future__ import annotations
 
 import numpy as np
@@ -34,13 +34,4 @@ def test_fallback_is_empty_when_nothing_gripped():
     ok = {"collision": True, "reachable": True, "physics": False}
     assert physics_fallback([_result(0.9, ok, "nothing gripped after closing", {})]) == []
     assert physics_fallback([]) == []
-
-
-def test_support_height_is_what_rises_under_the_footprint():
-    from app.pick import _support_height
-    contents = np.array([[0.05, 0.05, 0.08], [0.05, 0.06, 0.03], [-0.10, -0.08, 0.02]])
-    assert _support_height(contents, np.array([0.0, 0.0]), np.array([0.1, 0.1])) == 0.08
-    assert _support_height(contents, np.array([-0.15, -0.12]), np.array([-0.05, -0.02])) == 0.02
-    assert _support_height(contents, np.array([0.12, -0.12]), np.array([0.18, -0.05])) == 0.0  # free floor
-    assert _support_height(np.zeros((0, 3)), np.array([0.0, 0.0]), np.array([0.1, 0.1])) == 0.0
 

@@ -134,7 +134,7 @@ def test_attach_takes_a_scene_body_along_and_detach_puts_it_back(xarm):
     h = world.scene.table_height
     q, _, _ = world.arm.ik(top_down([0.45, 0.0, h + 0.06]))
     can = trimesh.creation.cylinder(0.05, 0.10)  # wider than the open gripper
-    T_can = pose_to_matrix([0.45, 0.0, h + 0.05], [0, 0, 0, 1])
+    T_can = pose_to_matrix([0.45, 0.0, h + 0.053], [0, 0, 0, 1])  # 3 mm over the table: its IK pose is within 5 mm
     model.scene.add_mesh("can", can, T_can)
     try:
         assert not model.is_valid(q)  # the fingers are around (and in) the can
