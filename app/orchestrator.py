@@ -152,13 +152,9 @@ class _TruthJudge:
         the same objects (an object leaning on a wall may have its centroid over the wall)."""
         return {n for n in self.world.objects if self.world.scene.inside_bin(self.world.object_pose(n)[:3, 3])}
 
-    def nearest(self, point) -> tuple[str | None, float]:
-        best, dist = None, np.inf
-        for n in self.world.objects:
-            d = float(np.linalg.norm(self._centroid(n)[:2] - np.asarray(point)[:2]))
-            if d < dist:
-                best, dist = n, d
-        return best, dist
+    def distances(self, point) -> dict[str, float]:
+        """Horizontal distance (m) of every true object's centroid from ``point``."""
+        return {n: float(np.linalg.norm(self._centroid(n)[:2] - np.asarray(point)[:2])) for n in self.world.objects}
 
     def held(self, res: AttemptResult) -> str | None:
         """The true object the gripper closed on in the attempt (the world body both fingers
@@ -377,8 +373,9 @@ class Runner:
         self._clear_bin_beliefs()
         track.attempts += 1
         before = self.judge.in_bin()
-        truth_name, truth_dist = self.judge.nearest(track.xy)
-        distances = {n: float(np.linalg.norm(self.judge._centroid(n)[:2] - track.xy[:2])) for n in self.world.objects}
+        distances = self.judge.distances(track.xy)  # before anything moves
+        truth_name = min(distances, key=distances.get, default=None)
+        truth_dist = distances.get(truth_name, np.inf)
         seq = self.sequence
         self.rec.event("pick", "attempt", object=oid, track=track.id, attempt=track.attempts, sequence=seq)
         name, sampler_fn, scfg = (self.config.grasping.sampler, SAMPLERS[self.config.grasping.sampler],
