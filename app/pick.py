@@ -193,8 +193,6 @@ class AttemptResult:
         return compute_ms(self.timings_ms)
 
 
-
-
 #: m, heights tried above the lowest release height over the bin (what lies in it may stick out)
 PLACE_HEIGHTS = (0.0, 0.05, 0.10, 0.15, 0.20, 0.25)
 PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
@@ -208,8 +206,9 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical; the
     carried footprint centred on the bin, or pushed toward its sides and corners as far as it fits
     (where the middle is taken by what was placed before); its lowest point ``place_clearance``
-    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how far the footprint would overhang
-    the inner walls, then by height, offset from the middle and the turn, and IK'd and checked
+    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how
+    far the footprint would overhang the inner walls, then by height, offset from the middle and
+    the turn, and IK'd and checked
     (with the object attached, against the twin: the bin, and the bodies placed in it) cheapest
     first. Returns (q or None, reason).
     """
@@ -284,7 +283,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if not grasps:
         out.reason = "no grasp candidates on the mesh"
         return out
-    results = validator.validate(grasps, twin, target, physics=True)
+    results = validator.validate(grasps, twin, target, physics=True, checked=free)
     timings["validation"] = results.seconds * 1000
     out.grasp_results = list(results)
     valid = sorted(results.valid, key=lambda r: -r.grasp.score)

@@ -83,7 +83,8 @@ from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, close_gripper, follow_path
 from robot.ik import ROT_WEIGHT, BatchIK
 
-__all__ = ["ValidationConfig", "GraspResult", "GraspResults", "GraspValidator", "BatchIK", "validate", "CHECKS"]
+__all__ = ["ValidationConfig", "GraspResult", "GraspResults", "GraspValidator", "CollisionCheck", "BatchIK",
+           "validate", "CHECKS"]
 
 #: The checks, in the order they run; each result's ``checks`` has these keys.
 CHECKS = ("collision", "reachable", "physics")
@@ -206,6 +207,22 @@ def _plain(x):
 
 
 # --------------------------------------------------------------------------- the validator
+class CollisionCheck:
+    """:meth:`GraspValidator.collision_free`: check (1) as a callable ``grasp -> bool``, keeping the
+    scenes it checks against and each grasp's result (``verdicts``, by ``id(grasp)``; the results
+    keep their grasps alive) for :meth:`GraspValidator.validate`."""
+
+    def __init__(self, validator: "GraspValidator", target: str, scenes: tuple):
+        self.validator, self.target, self.scenes = validator, target, scenes
+        self.verdicts: dict[int, GraspResult] = {}
+
+    def __call__(self, grasp: Grasp) -> bool:
+        r = GraspResult(grasp)
+        self.validator._collision(r, self.scenes[0], self.scenes[2])
+        self.verdicts[id(grasp)] = r
+        return bool(r.checks["collision"])
+
+
 class GraspValidator:
     """The models grasp validation needs, built once per robot and mount.
 
@@ -244,23 +261,21 @@ class GraspValidator:
         target_objs = {target: twin.fcl_objects()[target]}
         return env, full, target_objs
 
-    def collision_free(self, twin, target: str) -> Callable[[Grasp], bool]:
+    def collision_free(self, twin, target: str) -> "CollisionCheck":
         """Check (1) alone, as a sampler's ``is_collision_free``: whether a grasp's open gripper at
         the grasp and the pre-grasp, and the gripper closing to its width, stay clear of the
         target and everything else in the twin (scenes built once, from the twin's state now), so
-        that a sampler in clutter returns grasps that do not meet the neighbours."""
-        env, _, target_objs = self.scenes(twin, target)
-
-        def free(grasp: Grasp) -> bool:
-            r = GraspResult(grasp)
-            self._collision(r, env, target_objs)
-            return bool(r.checks["collision"])
-        return free
+        that a sampler in clutter returns grasps that do not meet the neighbours. Pass it on to
+        :meth:`validate` (``checked=``): the scenes and the verdicts are reused, not redone."""
+        return CollisionCheck(self, target, self.scenes(twin, target))
 
     # ------------------------------------------------------------------ the chain
     def validate(self, grasps: Sequence[Grasp], twin, target_name: str, *, physics: bool = True,
-                 progress: Callable[[str], None] | None = None) -> GraspResults:
+                 progress: Callable[[str], None] | None = None,
+                 checked: "CollisionCheck | None" = None) -> GraspResults:
         """Run the chain on every candidate (see the module notes); results in the given order.
+        ``checked``: the :meth:`collision_free` check the grasps were sampled with, from the twin
+        as it still is; its scenes and check (1) verdicts are taken over.
 
         Raises
         ------
@@ -274,16 +289,21 @@ class GraspValidator:
                                                                     self.model.kinematics.T_world_base):
             raise ValueError(f"validate: the validator was built for {self.spec.name} at another mount than the "
                              f"twin's {twin.arm.spec.name}")
+        if checked is not None and (checked.validator is not self or checked.target != target_name):
+            raise ValueError(f"validate: the collision check given is for {checked.target!r} with another validator")
         physics = bool(physics) and cfg.physics_trials > 0
-        results = GraspResults(GraspResult(g, physics_enabled=physics) for g in grasps)
+        prior = {} if checked is None else checked.verdicts
+        results = GraspResults(prior[id(g)] if id(g) in prior else GraspResult(g) for g in grasps)
         timings = {}
         t = time.perf_counter()
-        env, full, target_objs = self.scenes(twin, target_name)
+        env, full, target_objs = self.scenes(twin, target_name) if checked is None else checked.scenes
         timings["setup"] = _ms(t)
 
         t = time.perf_counter()
         for r in results:
-            self._collision(r, env, target_objs)
+            r.physics_enabled = physics
+            if r.checks["collision"] is None:
+                self._collision(r, env, target_objs)
         timings["collision"] = _ms(t)
 
         t = time.perf_counter()

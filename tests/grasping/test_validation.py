@@ -236,3 +236,14 @@ def test_collision_free_is_the_chains_collision_check(twin, can, validator, cand
     free = validator.collision_free(twin, can[0])
     assert [free(g) for g in candidates] == [bool(r.checks["collision"]) for r in results]
     assert not free(_grasp(top_down([CAN_XY[0], CAN_XY[1], twin.scene.table_height - 0.01])))  # in the table
+
+
+def test_validate_takes_over_the_samplers_collision_check(twin, can, validator, candidates, results):
+    free = validator.collision_free(twin, can[0])
+    kept = [g for g in candidates if free(g)]
+    again = validator.validate(kept, twin, can[0], physics=False, checked=free)
+    plain = validator.validate(kept, twin, can[0], physics=False)
+    assert [r.checks for r in again] == [r.checks for r in plain] and [r.reason for r in again] == [r.reason for r in plain]
+    assert all(r.grasp is g for r, g in zip(again, kept))
+    with pytest.raises(ValueError, match="collision check given is for 'can' with another validator"):
+        GraspValidator.for_twin(twin, CONFIG).validate(kept, twin, can[0], checked=free)
