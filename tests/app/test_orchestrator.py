@@ -119,6 +119,15 @@ def test_ctrl_c_mid_pick_leaves_a_readable_aborted_record(tmp_path, monkeypatch)
     assert all("final" in o["poses"] for o in rec.truth()["objects"])
 
 
+def _run_two_attempts_each(tmp_path, n_objects: int) -> tuple[SessionReader, dict]:
+    """``twinpick run`` on built-in shapes, two attempts per object; (the record, its summary)."""
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", str(n_objects), "--seed", "2", "--out", str(out), "--quiet",
+                 "--set", "run.max_attempts_per_object=2"]) == 0
+    rec = SessionReader(out)
+    return rec, rec.summary()
+
+
 def test_a_failing_stage_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
     """A stage raising (a bug, a bad mesh) fails that attempt with its reason; the run ends normally
     after the configured retries."""
@@ -127,11 +136,7 @@ def test_a_failing_stage_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
     def broken(*a, **k):
         raise RuntimeError("sampler exploded")
     monkeypatch.setitem(samplers.SAMPLERS, "antipodal", broken)
-    out = tmp_path / "s"
-    assert main(["run", "--n-objects", "1", "--seed", "2", "--out", str(out), "--quiet",
-                 "--set", "run.max_attempts_per_object=2"]) == 0
-    rec = SessionReader(out)
-    s = rec.summary()
+    rec, s = _run_two_attempts_each(tmp_path, 1)
     assert rec.meta["status"] == "complete" and s["attempts"] == 2 and s["successes"] == 0
     assert all("sampler exploded" in f["reason"] for f in s["failures"])
     assert len(rec.frame_ids()) == 2  # looked again before the retry
@@ -146,11 +151,7 @@ def test_objects_that_never_register_are_tracked_by_their_masks_and_skipped(tmp_
     def no_mesh(*a, **k):
         raise ValueError("generation: too few points")
     monkeypatch.setitem(generation.GENERATORS, "completion", no_mesh)
-    out = tmp_path / "s"
-    assert main(["run", "--n-objects", "2", "--seed", "2", "--out", str(out), "--quiet",
-                 "--set", "run.max_attempts_per_object=2"]) == 0
-    rec = SessionReader(out)
-    s = rec.summary()
+    rec, s = _run_two_attempts_each(tmp_path, 2)
     assert rec.meta["status"] == "complete" and s["successes"] == 0
     assert len(s["tracks"]) == 2 and {t["attempts"] for t in s["tracks"]} == {2}
 
