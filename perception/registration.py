@@ -109,7 +109,7 @@ class IcpConfig:
     rim_tolerance: float = field(default=0.003, metadata=_spec("m", 0.0, 0.05, "a visible mesh sample this far (or half the level's spacing) across the normal from its nearest observed point starts to be pulled: the rim a depth camera loses"))
     occlusion_every: int = field(default=3, metadata=_spec("", 1, 1000, "ICP casts rays for the mesh's self-occlusion every this many iterations"))
     refine_distance: float = field(default=0.03, metadata=_spec("m", 0.001, 0.5, "first correspondence distance refining an observed-frame mesh"))
-    max_refine_motion: float = field(default=0.03, metadata=_spec("m", 0.0, 1.0, "an observed-frame mesh whose surface the refinement moves further (RMS) is reported failed"))
+    max_refine_motion: float = field(default=0.03, metadata=_spec("m", 0.0, 1.0, "an observed-frame mesh whose surface the refinement moves further (RMS distance of the moved surface to the unmoved one) is reported failed"))
     inlier_distance: float = field(default=0.005, metadata=_spec("m", 0.0005, 0.1, "an observed point within this of the mesh surface is an inlier"))
     min_fitness: float = field(default=0.8, metadata=_spec("", 0.0, 1.0, "fail below this fraction of inliers"))
     max_rmse: float = field(default=0.003, metadata=_spec("m", 0.0, 0.1, "fail above this RMS inlier distance"))
@@ -331,6 +331,18 @@ def _level(points: np.ndarray, model: _MeshModel, s0: float, voxel: float, grid_
     return _Level(_voxel_mean(points, voxel), s0 * model.pts[k], model.nrm[k], voxel, grid_margin, **back)
 
 
+def surface_motion(pts: np.ndarray, T: np.ndarray) -> float:
+    """How far the rigid motion ``T`` moves a surface, given by dense samples ``pts`` (N, 3): the RMS
+    distance of the moved samples to the nearest unmoved one, both ways. A motion along the
+    surface's own symmetry (a sphere turned about its centre, a cylinder about its axis, a box
+    slid along a face) moves it little; the displacement of the samples themselves would not tell
+    a turned ball from one moved by its diameter."""
+    moved = pts @ T[:3, :3].T + T[:3, 3]
+    d_fwd = cKDTree(pts).query(moved)[0]
+    d_back = cKDTree(moved).query(pts)[0]
+    return float(np.sqrt((np.mean(d_fwd ** 2) + np.mean(d_back ** 2)) / 2))
+
+
 # --------------------------------------------------------------------------- pipeline
 def _register(generated, points, cfg, seed, normals, T_world_camera, global_: bool) -> RegisteredMesh:
     points, normals = _check_inputs(generated, points, normals, T_world_camera, cfg)
@@ -344,8 +356,7 @@ def _register(generated, points, cfg, seed, normals, T_world_camera, global_: bo
         sched = _schedule(cfg.refine_distance, cfg.icp_fine_distance, cfg.icp_coarse_iterations + cfg.icp_iterations)
         S = _icp(fine, model, 1.0, eye, np.eye(4)[None], sched, cfg, scaling=False)[0]
         result = _result(model, 1.0, S, points, cfg)
-        motion = float(np.sqrt(np.mean(np.sum((model.pts @ result.T_world_mesh[:3, :3].T
-                                               + result.T_world_mesh[:3, 3] - model.pts) ** 2, axis=1))))
+        motion = surface_motion(model.pts, result.T_world_mesh)
         if motion > cfg.max_refine_motion:
             result.success = False
             result.reason = "; ".join(filter(None, [result.reason, f"refinement moved the mesh {motion * 1000:.0f} mm "

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from perception.metrics import surface_metrics
 from perception.registration import (REGISTRATION, REGISTRATION_CONFIGS, FpfhRansacIcpConfig,
-                                     register_fpfh_ransac_icp)
+                                     register_fpfh_ransac_icp, surface_motion)
 from perception.transforms import dict_to_matrix, look_at
 from perception.types import GeneratedMesh, RegisteredMesh
 
@@ -147,6 +147,28 @@ def test_every_backend_refines_an_observed_frame_mesh(name):
     assert r.success, r.reason
     assert r.scale == 1.0
     assert vertex_error(r, world) < 0.001
+
+
+def _motion(mesh: trimesh.Trimesh, rotvec=(0, 0, 0), shift=(0, 0, 0)) -> float:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    c = mesh.centroid
+    T[:3, 3] = c - T[:3, :3] @ c + np.asarray(shift, float)
+    return surface_motion(mesh.sample(12000, seed=0), T)
+
+
+def test_surface_motion_is_how_far_the_surface_moved_not_its_samples():
+    """A ball turned about its centre or a can about its axis has not moved (the refinement of an
+    observed-frame mesh may do that freely: 20 of 173 objects of a clutter bench were failed for
+    it); moved, or a bar turned, they have."""
+    ball = trimesh.creation.icosphere(4, 0.033)
+    can = trimesh.creation.cylinder(0.04, 0.1, sections=64)
+    bar = trimesh.creation.box((0.2, 0.04, 0.04))
+    assert _motion(ball, rotvec=(0.4, 0.5, 0.6)) < 0.002
+    assert _motion(can, rotvec=(0, 0, 1.0)) < 0.002
+    assert _motion(ball, shift=(0.05, 0, 0)) > 0.02
+    assert _motion(bar, rotvec=(0, 0, 0.5)) > 0.01
+    assert _motion(bar, shift=(0, 0.01, 0)) == pytest.approx(0.01 * np.sqrt(0.5), rel=0.5)
 
 
 @pytest.mark.parametrize("name,seed", [("YcbCrackerBox", 4), ("YcbMustardBottle", 2)])
