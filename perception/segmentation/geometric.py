@@ -28,7 +28,11 @@ Steps, on a 640 x 480 frame in a few tens of milliseconds:
    millimetres of a side) join an object if their colour is nearer the object's than the
    table's (``border_px``); holes of missing or above-table depth up to ``hole_fill_px`` are
    filled; specks are removed.
-5. **Attributes** (:func:`perception.segmentation.prompt.measure`) and prompt selection.
+5. **Apart in 3D**: a mask whose points (less the flying pixels) form separate groups in
+   ``split_cell`` voxels, two or more reaching down to the table, is split into them — two
+   objects of one colour the image joins where one stands in front of the other (a depth jump
+   at a grazing silhouette is not cut in step 3).
+6. **Attributes** (:func:`perception.segmentation.prompt.measure`) and prompt selection.
 """
 from __future__ import annotations
 
@@ -72,6 +76,8 @@ class GeometricConfig:
     border_px: int = field(default=3, metadata=_spec("px", 0, 20, "boundary band decided by colour where depth cannot"))
     hole_fill_px: int = field(default=1500, metadata=_spec("px", 0, None, "largest hole (missing or above-table depth) filled"))
     speck_px: int = field(default=30, metadata=_spec("px", 0, None, "smaller pieces of a mask are removed"))
+    split_cell: float = field(default=0.01, metadata=_spec("m", 0.0, 0.1, "a mask whose points form separate 3D groups in voxels this size, two or more reaching the table, is split into them (0: never)"))
+    split_outlier: float = field(default=0.01, metadata=_spec("m", 0.001, 0.1, "points this far off the median-filtered depth (flying pixels, which bridge the gap between objects) are left out of the 3D groups"))
 
 
 def check_workspace(workspace) -> np.ndarray:
@@ -512,12 +518,16 @@ def segment(frame, prompt: str = "", config=None, *, workspace, truth=None,
     t3 = time.perf_counter()
     timings["masks"] = (t3 - t2) * 1e3
 
-    # 5. attributes and detections
-    detections = []
+    # 5. objects apart in 3D, attributes and detections
+    masks = []
+    zf = np.where(zs > 0, zs, np.nan)
+    jumps = np.nan_to_num(ndimage.maximum_filter(np.nan_to_num(zf, nan=-np.inf), 3)
+                          - ndimage.minimum_filter(np.nan_to_num(zf, nan=np.inf), 3), nan=np.inf, posinf=np.inf)
     for k, sl in enumerate(ndimage.find_objects(final), 1):
-        if sl is None:
-            continue
-        m = final[sl] == k
+        if sl is not None:
+            masks += [(sl, p) for p in _split_3d(final[sl] == k, sl, (y0, x0), z, zs, jumps, hs, ray, t, area_px, cfg)]
+    detections = []
+    for sl, m in masks:
         ys, xs = np.nonzero(m & valid_r[sl])
         ys, xs = ys + sl[0].start + y0, xs + sl[1].start + x0
         zk = z[ys, xs]
@@ -539,6 +549,46 @@ def segment(frame, prompt: str = "", config=None, *, workspace, truth=None,
     timings["total"] = (t4 - t0) * 1e3
     return SegmentationResult(chosen, f"geometric: {found} object{'s' * (found != 1)} on the table; {msg}",
                               plane, {k: round(v, 2) for k, v in timings.items()}, found)
+
+
+def _split_3d(m: np.ndarray, sl, origin, z, zs, jumps, hs, ray, t, area_px, cfg: GeometricConfig) -> list[np.ndarray]:
+    """Split one (crop) mask into the groups its points form in 3D: voxels of ``split_cell``,
+    26-connected, over the points of the median-filtered depth less the flying pixels (off it by
+    more than ``split_outlier``, or next to a depth jump of more), which would bridge two objects.
+    It splits only where two or more groups each reach the table (``min_seed_pixels`` of their
+    points within ``float_height`` of it) and have an object's area and seed pixels; every pixel of the mask then goes to the nearest of them in the
+    image. Two objects the image joins where one stands in front of the other (same colour, no
+    crease the camera sees) come apart here; one object's self-occluded parts do not (they float)."""
+    if cfg.split_cell <= 0:
+        return [m]
+    ys, xs = np.nonzero(m)
+    gy, gx = ys + sl[0].start + origin[0], xs + sl[1].start + origin[1]
+    zr, zm = z[gy, gx], zs[gy, gx]
+    ok = (zr > 0) & (zm > 0) & (np.abs(zr - zm) <= cfg.split_outlier) & (jumps[gy, gx] <= cfg.split_outlier)
+    if ok.sum() < 2 * cfg.min_seed_pixels:
+        return [m]
+    pts = np.stack([zm[ok] * ray[i][gy[ok], gx[ok]] + t[i] for i in range(3)], 1)
+    ijk = np.floor((pts - pts.min(0)) / cfg.split_cell).astype(np.int64)
+    occupied = np.zeros(ijk.max(0) + 1, bool)
+    occupied[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    labels, n = ndimage.label(occupied, structure=np.ones((3, 3, 3)))
+    if n < 2:
+        return [m]
+    lab = labels[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+    h = hs[gy[ok], gx[ok]]
+    area = np.bincount(lab, weights=area_px[gy[ok], gx[ok]], minlength=n + 1)
+    seeds = np.bincount(lab, weights=h > cfg.seed_height, minlength=n + 1)
+    low = np.bincount(lab, weights=h <= cfg.float_height, minlength=n + 1)  # reaching down to the table
+    groups = [g for g in np.flatnonzero((area >= cfg.min_area_m2) & (seeds >= cfg.min_seed_pixels)
+                                        & (low >= cfg.min_seed_pixels)) if g > 0]
+    if len(groups) < 2:
+        return [m]
+    part = np.zeros(m.shape, np.int32)
+    keep = np.isin(lab, groups)
+    part[ys[ok][keep], xs[ok][keep]] = lab[keep]
+    _, (iy, ix) = ndimage.distance_transform_edt(part == 0, return_indices=True)
+    nearest = part[iy, ix]
+    return [m & (nearest == g) for g in groups]
 
 
 def _split(m: np.ndarray, open_kernel, cfg: GeometricConfig, area_px: np.ndarray, lab: np.ndarray,

@@ -173,6 +173,21 @@ def test_hard_cases_are_found_once(hard_scene):
     assert by_colour["red"].attributes["height_m"] == pytest.approx(0.03, abs=0.006)    # berry
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_one_colour_objects_apart_in_depth_are_two_objects(tmp_path, seed):
+    """A red can 2 cm in front of a red box (the chips can and the cracker box of a clutter
+    bench): the image joins them (no crease, one colour), their points do not."""
+    red = (0.75, 0.1, 0.1, 1)
+    with World(Config()) as world:
+        place(world, primitive(tmp_path, "box", "box", (0.06, 0.16, 0.21), red), 0.417, -0.208)
+        place(world, primitive(tmp_path, "can", "cylinder", (0.0375, 0.25), red), 0.324, -0.203)
+        frame, render = world.capture(np.random.default_rng(seed), "000")
+        joined = SEGMENTERS["geometric"](frame, "", GeometricConfig(split_cell=0.0), workspace=workspace(world))
+        assert len(joined.detections) == 1  # what the split mends
+        res = geometric(frame, "", workspace(world))
+        assert len(check_found_once(world, render, res.detections, min_iou=0.95)) == 2
+
+
 def test_image_border_object_is_cut_at_the_border(hard_scene):
     world, frame, render, ws = hard_scene
     truth = render.body == world.objects["edge"].body
