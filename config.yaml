@@ -82,6 +82,8 @@ segmentation:
     border_px: 3                  # px, boundary band decided by colour where depth cannot
     hole_fill_px: 1500            # px, largest hole (missing or above-table depth) filled
     speck_px: 30                  # px, smaller pieces of a mask are removed
+    split_cell: 0.01              # m, a mask whose points form separate 3D groups in voxels this size, two or more reaching the table, is split into them (0: never)
+    split_outlier: 0.01           # m, points this far off the median-filtered depth (flying pixels, which bridge the gap between objects) are left out of the 3D groups
   florence2_sam2:
     florence_model: florence-community/Florence-2-base  # Florence-2 checkpoint: Hugging Face id or folder (transformers-native, e.g. florence-community/Florence-2-large)
     sam2_model: facebook/sam2.1-hiera-tiny  # SAM2 checkpoint: Hugging Face id or folder (e.g. facebook/sam2.1-hiera-small)
@@ -195,7 +197,7 @@ registration:
     rim_tolerance: 0.003          # m, a visible mesh sample this far (or half the level's spacing) across the normal from its nearest observed point starts to be pulled: the rim a depth camera loses
     occlusion_every: 3            # ICP casts rays for the mesh's self-occlusion every this many iterations
     refine_distance: 0.03         # m, first correspondence distance refining an observed-frame mesh
-    max_refine_motion: 0.03       # m, an observed-frame mesh whose surface the refinement moves further (RMS) is reported failed
+    max_refine_motion: 0.03       # m, an observed-frame mesh whose surface the refinement moves further (RMS distance of the moved surface to the unmoved one) is reported failed
     inlier_distance: 0.005        # m, an observed point within this of the mesh surface is an inlier
     min_fitness: 0.8              # fail below this fraction of inliers
     max_rmse: 0.003               # m, fail above this RMS inlier distance
@@ -238,7 +240,7 @@ registration:
     rim_tolerance: 0.003          # m, a visible mesh sample this far (or half the level's spacing) across the normal from its nearest observed point starts to be pulled: the rim a depth camera loses
     occlusion_every: 3            # ICP casts rays for the mesh's self-occlusion every this many iterations
     refine_distance: 0.03         # m, first correspondence distance refining an observed-frame mesh
-    max_refine_motion: 0.03       # m, an observed-frame mesh whose surface the refinement moves further (RMS) is reported failed
+    max_refine_motion: 0.03       # m, an observed-frame mesh whose surface the refinement moves further (RMS distance of the moved surface to the unmoved one) is reported failed
     inlier_distance: 0.005        # m, an observed point within this of the mesh surface is an inlier
     min_fitness: 0.8              # fail below this fraction of inliers
     max_rmse: 0.003               # m, fail above this RMS inlier distance
@@ -312,6 +314,7 @@ bodies:
   decompose_face_budget: 2000     # faces, the mesh handed to the decomposition is simplified to at most this (time grows with it)
   decompose_timeout_s: 3.0        # s, time budget of one decomposition backend before falling back to the next
   coacd_threshold: 0.08           # CoACD concavity threshold: lower keeps more detail with more parts (CoACD default 0.05)
+  refine_threshold: 0.04          # CoACD concavity threshold of a body decomposed again because its parts hide a concavity a grasp needs (0: never)
   coacd_max_convex_hull: 12       # parts, CoACD most convex parts after merging (-1: no limit)
   coacd_resolution: 500           # samples, CoACD surface samples for the concavity metric (CoACD default 2000)
   coacd_mcts_iterations: 30       # CoACD tree-search iterations per cut (default 150)

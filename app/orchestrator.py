@@ -65,6 +65,7 @@ import numpy as np
 from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
+from app.sandbox import decompose_finer, remove_replaced_files
 from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
@@ -187,6 +188,7 @@ class Runner:
         self.in_bin: set[str] = set()  # twin bodies the robot placed in the bin, where it let them go
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
+        self.refined: set[Path] = set()  # URDFs of bodies decomposed again (finer) for a grasp
         self.frame_cost_ms: dict[str, dict] = {}  # per object id: its share of perception and bodies
         self.attempt_rows: list[dict] = []
         self.stage_ms: dict[str, list[float]] = {}
@@ -368,6 +370,31 @@ class Runner:
             self.in_bin.discard(oid)
             self.rec.event("twin", "removed", object=oid, reason="the arm stands where it was believed to lie")
 
+    def _refine(self, oid: str) -> str | None:
+        """Decompose ``oid``'s twin body again, finer (:func:`robot.bodies.refined`), into its own
+        folder; a note of what changed, or None when there is nothing finer to do."""
+        body, bounds = self.bodies[oid]
+        if body.urdf in self.refined:  # a reused body may have been refined already
+            return None
+        t = time.perf_counter()
+        try:
+            new = decompose_finer(self.twin, oid, self.perceived[oid].registered.mesh,
+                                  self.rec.object_dir(oid) / "body", self.config.bodies)
+        except (BodyError, ValueError) as e:
+            self.rec.event("twin", "refine_failed", object=oid, reason=str(e))
+            return None
+        if new is None:
+            return None
+        ms = 1000 * (time.perf_counter() - t)
+        remove_replaced_files(body, new)  # body/ holds the body in use
+        self.bodies[oid] = (new, bounds)
+        self.refined.add(new.urdf)
+        self._stage("twin", ms)
+        self.compute_s += ms / 1000
+        self.rec.event("twin", "refined", object=oid, n_convex=[body.n_convex, new.n_convex], ms=ms)
+        return (f"decomposed again at CoACD threshold {self.config.bodies.refine_threshold:g}: {body.n_convex} -> "
+                f"{new.n_convex} convex parts ({ms:.0f} ms)")
+
     def attempt(self, track: Track) -> AttemptResult:
         oid = track.object_id
         self._clear_bin_beliefs()
@@ -389,7 +416,8 @@ class Runner:
         try:
             res = attempt(self.world, self.twin, oid, planner=self.planner, validator=self.validator,
                           sampler=sampler_fn, sampler_config=scfg, mesh_world=mesh, run_config=self.rc,
-                          execution_config=self.exec_cfg, rng=self.rng, progress=self.progress)
+                          execution_config=self.exec_cfg, rng=self.rng, progress=self.progress,
+                          refine=lambda: self._refine(oid))
         except KeyboardInterrupt:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it

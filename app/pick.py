@@ -4,7 +4,10 @@ steps executed in the world, and what the robot observed.
 Order of an attempt (:func:`attempt`):
 
 1. **grasps** — the configured sampler on the target's registered mesh, validated in the twin
-   (:class:`grasping.validation.GraspValidator`); the valid ones in score order.
+   (:class:`grasping.validation.GraspValidator`); the valid ones in score order. Where none is
+   valid and some were rejected only by the target body's convex parts, not by its mesh (a hull
+   filling a waist), the body is decomposed again finer (``bodies.refine_threshold``) and the
+   grasps sampled and validated again, once.
 2. **to_pregrasp** — RRT-Connect from the arm's configuration to the first valid grasp's
    pre-grasp configuration whose plan succeeds (at most ``grasp_options`` tried), against the
    twin's bodies, the table and the bin (:class:`MotionPlanner`).
@@ -34,6 +37,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -262,8 +266,14 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
 
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
             sampler_config, mesh_world, run_config, execution_config: ExecutionConfig,
-            rng: np.random.Generator, progress=lambda m: None) -> AttemptResult:
-    """Try to pick the twin body ``target`` and place it in the bin (module notes)."""
+            rng: np.random.Generator, progress=lambda m: None,
+            refine: Callable[[], str | None] | None = None) -> AttemptResult:
+    """Try to pick the twin body ``target`` and place it in the bin (module notes).
+
+    ``refine``: decomposes the target's twin body again, finer, returning a note (None when it
+    cannot); called once when no grasp is valid and some were rejected only by the body's convex
+    parts, not by its mesh (:meth:`GraspValidator.hidden_by_decomposition`), then the grasps are
+    sampled and validated again."""
     out = AttemptResult()
     arm, spec = world.arm, world.arm.spec
     out.q_start = arm.q()
@@ -274,17 +284,30 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     timings.update(sampling=0.0, validation=0.0, planning=0.0)
 
     # ---- 1. grasps
-    t = time.perf_counter()
-    free = validator.collision_free(twin, target) if run_config.sample_collision_free else None
-    grasps = sampler(mesh_world, sampler_config, validator.gripper.params(), rng=rng,
-                     table_height=twin.scene.table_height, n=run_config.grasp_candidates, is_collision_free=free)
-    timings["sampling"] = 1000 * (time.perf_counter() - t)
+    def grasp_step():
+        t = time.perf_counter()
+        free = validator.collision_free(twin, target) if run_config.sample_collision_free else None
+        grasps = sampler(mesh_world, sampler_config, validator.gripper.params(), rng=rng,
+                         table_height=twin.scene.table_height, n=run_config.grasp_candidates,
+                         is_collision_free=free)
+        timings["sampling"] += 1000 * (time.perf_counter() - t)
+        results = validator.validate(grasps, twin, target, physics=True, checked=free) if grasps else []
+        if grasps:
+            timings["validation"] += results.seconds * 1000
+        checked = list(free.verdicts.values()) if free is not None else list(results)
+        return grasps, results, checked
+
+    grasps, results, checked = grasp_step()
+    if refine is not None and not any(r.valid for r in results):
+        hidden = validator.hidden_by_decomposition(checked, mesh_world, target)
+        note = refine() if hidden else None
+        if note:
+            out.notes.append(f"{len(hidden)} grasps met only the body's convex parts, not its mesh: {note}")
+            grasps, results, checked = grasp_step()
     out.n_candidates = len(grasps)
     if not grasps:
         out.reason = "no grasp candidates on the mesh"
         return out
-    results = validator.validate(grasps, twin, target, physics=True, checked=free)
-    timings["validation"] = results.seconds * 1000
     out.grasp_results = list(results)
     valid = sorted(results.valid, key=lambda r: -r.grasp.score)
     if not valid and run_config.physics_fallback:

@@ -13,7 +13,9 @@ into ``OUT/body/``) at its world pose:
 
 Then the grasps are sampled on that mesh (the sampler of ``config.grasping``, with the gripper's
 dimensions measured from the URDF, :meth:`grasping.gripper.GripperModel.params`) and validated in
-the twin (:mod:`grasping.validation`). Outputs, in ``out``:
+the twin (:mod:`grasping.validation`); where none is valid and some were refused only by the
+body's convex parts, not by its mesh, the body is decomposed again finer
+(:func:`decompose_finer`) and the same candidates validated again. Outputs, in ``out``:
 
 - ``grasps.json``: ``{"grasps": [{"pose", "width", "score", "valid", "checks": {"collision",
   "reachable", "physics"}, "reason"}], "seconds"}``, every candidate, ranked (valid ones first,
@@ -47,7 +49,7 @@ from grasping.samplers import SAMPLER_CONFIGS, SAMPLERS
 from grasping.validation import GraspResult, GraspValidator, ValidationConfig
 from perception.frame import project
 from perception.transforms import invert, look_at, transform_points
-from robot.bodies import BodyConfig, make_body
+from robot.bodies import BodyConfig, TwinBody, make_body, refined
 from robot.camera import Camera
 from robot.execution import ExecutionConfig
 from robot.objects import ObjectModel, ObjectSetError
@@ -87,6 +89,19 @@ def validation_config(config) -> ValidationConfig:
 
 def body_config(config) -> BodyConfig:
     return config.bodies
+
+
+def decompose_finer(twin, name: str, mesh_world: trimesh.Trimesh, folder: Path, config: BodyConfig) -> TwinBody | None:
+    """Make the twin body ``name`` again from ``mesh_world`` with the finer decomposition of
+    :func:`robot.bodies.refined` (files into ``folder``) and put it in the twin in place of the
+    old one, at its pose; None when there is nothing finer to do. For grasps the old body's convex
+    parts hide (:meth:`GraspValidator.hidden_by_decomposition`)."""
+    finer = refined(config)
+    if finer is None:
+        return None
+    body = make_body(mesh_world, folder, name, finer)
+    twin.update_body(name, body, twin.body_pose(name))
+    return body
 
 
 def execution_config(config) -> ExecutionConfig:
@@ -209,8 +224,17 @@ def run_sandbox(config, *, object_dir: Path | None = None, mesh: Path | None = N
         t_sample = time.perf_counter() - t
         progress(f"{len(grasps)} {sampler_name} candidates in {t_sample * 1000:.0f} ms")
         results = validator.validate(grasps, twin, name, physics=True, progress=None)
-        ranked = rank(results)
         seconds = t_sample + results.seconds
+        hidden = [] if results.valid else validator.hidden_by_decomposition(results, world_mesh, name)
+        coarse = body
+        if hidden and (finer := decompose_finer(twin, name, world_mesh, out / "body", body_config(config))):
+            remove_replaced_files(coarse, finer)
+            body = finer
+            progress(f"{len(hidden)} grasps met only the body's {coarse.n_convex} convex parts, not its mesh: "
+                     f"decomposed again into {body.n_convex} parts ({body.timings_ms.get('decompose', 0):.0f} ms)")
+            results = validator.validate(grasps, twin, name, physics=True, progress=None)
+            seconds += results.seconds
+        ranked = rank(results)
         progress(f"validated in {results.seconds:.2f} s ({results.physics_trials} physics trials): "
                  f"{len(results.valid)} of {len(results)} valid")
         records = [r.record() for r in ranked]
@@ -228,6 +252,15 @@ def run_sandbox(config, *, object_dir: Path | None = None, mesh: Path | None = N
                            "validation": results.seconds * 1000},
             "physics_trials": results.physics_trials, "body": body.to_dict(out), "gripper": gripper.summary(),
             "json": str(json_path), "png": str(png_path)}
+
+
+def remove_replaced_files(old: TwinBody, new: TwinBody) -> None:
+    """Delete the files of a replaced body that the new one does not use (its folder holds the
+    body in use)."""
+    keep = {new.urdf, new.visual_obj, new.collision_obj}
+    for f in (old.urdf, old.visual_obj, old.collision_obj):
+        if f.parent == new.urdf.parent and f not in keep:
+            f.unlink(missing_ok=True)
 
 
 def rank(results: list[GraspResult]) -> list[GraspResult]:

@@ -210,16 +210,20 @@ def _plain(x):
 class CollisionCheck:
     """:meth:`GraspValidator.collision_free`: check (1) as a callable ``grasp -> bool``, keeping the
     scenes it checks against and each grasp's result (``verdicts``, by ``id(grasp)``; the results
-    keep their grasps alive) for :meth:`GraspValidator.validate`."""
+    keep their grasps alive) for :meth:`GraspValidator.validate`. ``seconds``: the time spent in
+    it, building the scenes included (validation work done while sampling)."""
 
-    def __init__(self, validator: "GraspValidator", target: str, scenes: tuple):
+    def __init__(self, validator: "GraspValidator", target: str, scenes: tuple, seconds: float = 0.0):
         self.validator, self.target, self.scenes = validator, target, scenes
         self.verdicts: dict[int, GraspResult] = {}
+        self.seconds = seconds
 
     def __call__(self, grasp: Grasp) -> bool:
+        t = time.perf_counter()
         r = GraspResult(grasp)
         self.validator._collision(r, self.scenes[0], self.scenes[2])
         self.verdicts[id(grasp)] = r
+        self.seconds += time.perf_counter() - t
         return bool(r.checks["collision"])
 
 
@@ -267,7 +271,23 @@ class GraspValidator:
         target and everything else in the twin (scenes built once, from the twin's state now), so
         that a sampler in clutter returns grasps that do not meet the neighbours. Pass it on to
         :meth:`validate` (``checked=``): the scenes and the verdicts are reused, not redone."""
-        return CollisionCheck(self, target, self.scenes(twin, target))
+        t = time.perf_counter()
+        scenes = self.scenes(twin, target)
+        return CollisionCheck(self, target, scenes, time.perf_counter() - t)
+
+    def hidden_by_decomposition(self, results: Sequence[GraspResult], mesh_world, target: str) -> list[GraspResult]:
+        """The candidates check (1) rejected only for meeting the target's own convex parts whose
+        open gripper, at the grasp and at the pre-grasp, clears the target's mesh ``mesh_world``
+        (world frame, the mesh the body was made from): grasps the decomposition hides, e.g. a
+        waist the convex hull of its part fills. Decomposing the body finer may free them."""
+        hidden = [r for r in results if r.checks["collision"] is False and r.info.get("collision_contacts")
+                  and all(body == target for _, body in r.info["collision_contacts"])]
+        if not hidden:
+            return []
+        exact = CollisionScene()
+        exact.add_mesh(target, mesh_world, np.eye(4))
+        return [r for r in hidden
+                if not any(self.gripper.in_collision(T, exact) for T in (r.grasp.T_world_tcp, r.grasp.pregrasp()))]
 
     # ------------------------------------------------------------------ the chain
     def validate(self, grasps: Sequence[Grasp], twin, target_name: str, *, physics: bool = True,

@@ -133,6 +133,9 @@ class BodyConfig:
     coacd_threshold: float = field(default=0.08, metadata={
         "unit": "", "lo": 0.01, "hi": 1.0,
         "doc": "CoACD concavity threshold: lower keeps more detail with more parts (CoACD default 0.05)"})
+    refine_threshold: float = field(default=0.04, metadata={
+        "unit": "", "lo": 0.0, "hi": 1.0,
+        "doc": "CoACD concavity threshold of a body decomposed again because its parts hide a concavity a grasp needs (0: never)"})
     coacd_max_convex_hull: int = field(default=12, metadata={
         "unit": "parts", "lo": -1, "hi": 256, "doc": "CoACD most convex parts after merging (-1: no limit)"})
     coacd_resolution: int = field(default=500, metadata={
@@ -155,6 +158,15 @@ class BodyConfig:
         "unit": "vertices", "lo": 8, "hi": 1024, "doc": "V-HACD most vertices per convex part"})
     seed: int = field(default=0, metadata={
         "unit": "", "lo": 0, "hi": None, "doc": "seed of CoACD's random search"})
+
+
+def refined(config: BodyConfig) -> BodyConfig | None:
+    """The config a body is decomposed again with when its convex parts hide a concavity a grasp
+    needs (CoACD at ``refine_threshold``), or None when that would not be finer (or is off)."""
+    if not config.refine_threshold or (config.decomposition == "coacd"
+                                       and config.refine_threshold >= config.coacd_threshold):
+        return None
+    return replace(config, decomposition="coacd", coacd_threshold=config.refine_threshold)
 
 
 @dataclass(frozen=True, eq=False)

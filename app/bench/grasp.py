@@ -8,9 +8,11 @@ Per object and trial, with perfect perception (the sandbox's setting):
 2. **Twin**: a body made from the object's true visual mesh at that pose
    (:func:`robot.bodies.make_body`, :class:`robot.twin.Twin`).
 3. **Grasps**: the configured sampler on the same mesh, ``candidates`` of them, with the gripper's
-   measured dimensions; validated in the twin twice, timed: without the physics trial, then with
-   it (:mod:`grasping.validation`; the models are built once for the whole run, their setup is
-   timed apart).
+   measured dimensions, sampled as the task runner samples them (with ``run.sample_collision_free``
+   only candidates whose gripper clears the twin are kept, checked while sampling); validated in
+   the twin twice, timed: without the physics trial, then with it (:mod:`grasping.validation`; the
+   collision checks done while sampling count as validation time; the models are built once for
+   the whole run, their setup is timed apart).
 4. **Execution in the world**: the best twin-validated grasp (first valid in score order) and,
    for agreement, the best-scoring candidate that failed only the physics trial (if any), with the
    primitives a pick uses (:mod:`robot.execution`, ``config.execution`` when the config has it):
@@ -30,6 +32,8 @@ set) is validated once to count the candidates passing every check.
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
 import os
 import platform
 import time
@@ -39,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from app.record import write_json_atomic
-from app.sandbox import body_config, execution_config, resting_pose, sampler_of, validation_config
+from app.sandbox import body_config, decompose_finer, execution_config, resting_pose, sampler_of, validation_config
 from grasping.gripper import GripperModel
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, pose_dict, transform_points
@@ -109,30 +113,58 @@ def _stats(values: list[float]) -> dict:
     return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "mean": float(v.mean()), "n": len(v)}
 
 
+def _sample(config, twin: Twin, validator: GraspValidator, name: str, mesh, rng, candidates: int):
+    """The configured sampler's candidates, as the task runner samples them: checked against the
+    twin while sampling when ``run.sample_collision_free`` (:meth:`GraspValidator.collision_free`).
+    Returns (grasps, the collision check or None, sampling seconds less the check's own)."""
+    _, sampler, scfg = sampler_of(config)
+    free = validator.collision_free(twin, name) if config.run.sample_collision_free else None
+    t = time.perf_counter()
+    grasps = sampler(mesh, scfg, validator.gripper.params(), rng=rng, table_height=twin.scene.table_height,
+                     n=candidates, is_collision_free=free)
+    seconds = time.perf_counter() - t - (free.seconds if free else 0.0)
+    return grasps, free, max(seconds, 0.0)
+
+
 def _trial(world: World, twin: Twin, validator: GraspValidator, model: ObjectModel, rng, folder: Path,
            config, candidates: int) -> dict:
     name = world.place_objects([model], 1, rng)[0]
     try:
         T_world_link = world.object_pose(name)
         mesh = model.true_mesh().apply_transform(T_world_link)
-        body = make_body(mesh, folder, name, body_config(config))
+        bcfg = body_config(config)
+        body = first = make_body(mesh, folder, name, bcfg)
         twin.add_body(name, body)
+        refined_note = None
         try:
-            sampler_name, sampler, scfg = sampler_of(config)
+            grasps, free, sample_s = _sample(config, twin, validator, name, mesh, rng, candidates)
+            quick = validator.validate(grasps, twin, name, physics=False, checked=free)
+            n_quick, quick_s = len(quick.valid), quick.seconds + (free.seconds if free else 0.0)
+            full = validator.validate(grasps, twin, name, physics=True)  # every check again, timed whole
+            full_s = full.seconds + (free.seconds if free else 0.0)
+            checked = list(free.verdicts.values()) if free is not None else list(full)
             t = time.perf_counter()
-            grasps = sampler(mesh, scfg, validator.gripper.params(), rng=rng, table_height=twin.scene.table_height,
-                             n=candidates)
-            sample_s = time.perf_counter() - t
-            quick = validator.validate(grasps, twin, name, physics=False)
-            full = validator.validate(grasps, twin, name, physics=True)
+            # as the task runner does: where the convex parts hid grasps the mesh has, decompose finer
+            finer = (decompose_finer(twin, name, mesh, folder, bcfg)
+                     if not full.valid and validator.hidden_by_decomposition(checked, mesh, name) else None)
+            if finer is not None:
+                body = finer
+                refined_note = {"n_convex": [first.n_convex, body.n_convex], "ms": 1000 * (time.perf_counter() - t)}
+                grasps, free, s2 = _sample(config, twin, validator, name, mesh, rng, candidates)
+                quick = validator.validate(grasps, twin, name, physics=False, checked=free)
+                n_quick = len(quick.valid)
+                full = validator.validate(grasps, twin, name, physics=True)
+                sample_s += s2
+                quick_s += quick.seconds + (free.seconds if free else 0.0)
+                full_s += full.seconds + (free.seconds if free else 0.0)
         finally:
             twin.remove_body(name)
         row = {"object": model.name, "pose": pose_dict(T_world_link), "n_candidates": len(grasps),
-               "sampling_ms": sample_s * 1000, "validation_ms": quick.seconds * 1000,
-               "validation_physics_ms": full.seconds * 1000, "physics_trials": full.physics_trials,
-               "n_pass_collision_reach": len(quick.valid), "n_valid": len(full.valid),
+               "sampling_ms": sample_s * 1000, "validation_ms": quick_s * 1000, "validation_physics_ms": full_s * 1000,
+               "physics_trials": full.physics_trials, "n_pass_collision_reach": n_quick, "n_valid": len(full.valid),
+               "scene_checked_sampling": free is not None,
                "body": {"n_convex": body.n_convex, "mass": body.mass, "decomposition": body.decomposition},
-               "executions": []}
+               "refined": refined_note, "executions": []}
         by_score = sorted(full, key=lambda r: -r.grasp.score)
         best = next((r for r in by_score if r.valid), None)
         foil = next((r for r in by_score if r.checks["physics"] is False), None)
@@ -150,16 +182,17 @@ def _trial(world: World, twin: Twin, validator: GraspValidator, model: ObjectMod
 
 
 def _unseen(config, twin: Twin, validator: GraspValidator, seed: int, folder: Path, candidates: int) -> dict:
-    """Validate the built-in soup can's visual mesh (not in the dev set) once."""
+    """Validate the built-in soup can's visual mesh (not in the dev set) once, every candidate
+    through the physics trial (no trial limit: the count is not capped at ``physics_trials``)."""
     rng = np.random.default_rng([seed, 999])
     local = visual_mesh(BUILTIN_SHAPES[UNSEEN_SHAPE])
     mesh = local.copy().apply_transform(resting_pose(local, rng, config.world, twin.scene.table_height))
     twin.add_body(UNSEEN_SHAPE, make_body(mesh, folder, UNSEEN_SHAPE, body_config(config)))
     try:
-        _, sampler, scfg = sampler_of(config)
-        grasps = sampler(mesh, scfg, validator.gripper.params(), rng=rng, table_height=twin.scene.table_height,
-                         n=candidates)
-        res = validator.validate(grasps, twin, UNSEEN_SHAPE, physics=True)
+        every = copy.copy(validator)  # the same models, no limit on the physics trials
+        every.config = dataclasses.replace(validator.config, physics_trials=candidates, physics_stop_after=0)
+        grasps, free, _ = _sample(config, twin, every, UNSEEN_SHAPE, mesh, rng, candidates)
+        res = every.validate(grasps, twin, UNSEEN_SHAPE, physics=True, checked=free)
     finally:
         twin.remove_body(UNSEEN_SHAPE)
     return {"object": UNSEEN_SHAPE, "n_candidates": len(grasps), "n_valid": len(res.valid),

@@ -156,6 +156,35 @@ def test_objects_that_never_register_are_tracked_by_their_masks_and_skipped(tmp_
     assert len(s["tracks"]) == 2 and {t["attempts"] for t in s["tracks"]} == {2}
 
 
+def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):
+    """No grasp valid at first, each refused only by the target's convex parts while its mesh is
+    clear (made so here): the runner decomposes the body again, finer, in place of the old one
+    (body/ keeps one URDF), validates again and picks it."""
+    from grasping.validation import GraspValidator
+    plain, calls = GraspValidator.validate, []
+
+    def first_refused(self, grasps, twin, target, **kw):
+        results = plain(self, grasps, twin, target, **kw)
+        if not calls:
+            for r in results:
+                r.checks.update(collision=False, reachable=None, physics=None)
+                r.info["collision_contacts"] = [["left_finger", target]]
+        calls.append(target)
+        return results
+    monkeypatch.setattr(GraspValidator, "validate", first_refused)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "7", "--out", str(out), "--quiet",
+                 "--set", "bodies.decomposition=hull"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert s["successes"] == 1 and len(calls) >= 2 and calls[0] == calls[1], (s["failures"], calls)
+    refined = [e for e in rec.events() if e["event"] == "refined"]
+    assert len(refined) == 1 and refined[0]["object"] == calls[0]
+    outcome = rec.object_json(calls[0], "outcome.json")
+    assert outcome["placed"] and any("decomposed again at CoACD threshold" in n for n in outcome["notes"])
+    assert len(list((out / "objects" / calls[0] / "body").glob("*.urdf"))) == 1
+
+
 def test_bad_input_is_one_clear_error(tmp_path, capsys):
     assert main(["run", "--objects", str(tmp_path / "none"), "--out", str(tmp_path / "s")]) == 2
     assert "not a folder" in capsys.readouterr().err

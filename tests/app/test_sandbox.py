@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from app.config import Config
+from app.config import Config, load_config
 from app.record import SessionWriter
 from app.sandbox import SandboxConfig, SandboxError, format_table, resting_pose, run_sandbox
 from perception.transforms import dict_to_matrix
@@ -54,6 +54,20 @@ def test_sandbox_with_a_mesh_file_writes_every_candidate_and_a_png(tmp_path):
                                                                            "physics": True}
     table = format_table(result)
     assert "can" in table and "rank" in table and len(table.splitlines()) >= 3
+
+
+def test_a_body_whose_convex_hull_hides_the_grasps_is_decomposed_again(tmp_path, dumbbell):
+    """One hull fills the dumbbell's waist and gaps, so every candidate meets it; the sandbox
+    decomposes the body finer (body/ then holds that body alone) and finds valid grasps."""
+    path = tmp_path / "dumbbell.obj"
+    dumbbell().export(path)
+    out = tmp_path / "out"
+    config = load_config(None, ["bodies.decomposition=hull"])
+    result = run_sandbox(config, mesh=path, candidates=32, seed=0, out=out)
+    _check_outputs(out, result, 32)
+    assert result["body"]["decomposition"] == "coacd" and result["body"]["n_convex"] >= 3
+    assert result["n_valid"] >= 3
+    assert len(list((out / "body").glob("*.urdf"))) == 1 and len(list((out / "body").glob("collision_*"))) == 1
 
 
 def test_sandbox_with_an_object_folder(tmp_path):

@@ -14,7 +14,7 @@ from grasping.grasp import Grasp
 from grasping.samplers import AntipodalConfig, sample_antipodal
 from grasping.validation import CHECKS, GraspValidator, ValidationConfig, validate
 from robot.arm import top_down
-from robot.bodies import BodyConfig, make_body
+from robot.bodies import BodyConfig, make_body, refined
 from robot.shapes import BUILTIN_SHAPES, visual_mesh
 from robot.twin import Twin
 
@@ -247,3 +247,30 @@ def test_validate_takes_over_the_samplers_collision_check(twin, can, validator, 
     assert all(r.grasp is g for r, g in zip(again, kept))
     with pytest.raises(ValueError, match="collision check given is for 'can' with another validator"):
         GraspValidator.for_twin(twin, CONFIG).validate(kept, twin, can[0], checked=free)
+
+
+def test_grasps_hidden_by_the_decomposition_are_told_from_grasps_the_mesh_refuses(twin, validator, tmp_path,
+                                                                                   dumbbell):
+    """One convex hull fills the dumbbell's waist: a grasp across the 6 cm bar meets only the body's
+    convex part, not its mesh; decomposed finer (robot.bodies.refined), the grasp is free. A grasp
+    across a 10 cm end block meets the mesh itself and is not reported."""
+    x, y, z0 = 0.42, 0.14, twin.scene.table_height
+    mesh = dumbbell(x, y, z0)
+    twin.add_body("dumbbell", make_body(mesh, tmp_path / "hull", "dumbbell", BodyConfig(decomposition="hull")))
+    try:
+        waist = _grasp(top_down([x, y, z0 + 0.03]), width=0.06)
+        block = _grasp(top_down([x + 0.04, y, z0 + 0.03]), width=0.085)
+        rs = validator.validate([waist, block], twin, "dumbbell", physics=False)
+        assert [r.reason for r in rs] == ["gripper hits dumbbell at grasp"] * 2
+        assert [r.grasp for r in validator.hidden_by_decomposition(rs, mesh, "dumbbell")] == [waist]
+        finer = refined(BodyConfig(decomposition="hull"))
+        assert finer.decomposition == "coacd" and finer.coacd_threshold == BodyConfig().refine_threshold
+        assert refined(BodyConfig(refine_threshold=0.0)) is None and refined(BodyConfig(coacd_threshold=0.03)) is None
+        body = make_body(mesh, tmp_path / "finer", "dumbbell", finer)
+        assert body.n_convex >= 3
+        twin.update_body("dumbbell", body)
+        (r,) = validator.validate([waist], twin, "dumbbell", physics=False)
+        assert r.checks["collision"] is True
+        assert validator.hidden_by_decomposition([r], mesh, "dumbbell") == []
+    finally:
+        twin.remove_body("dumbbell")
