@@ -65,7 +65,7 @@ import numpy as np
 from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
-from app.sandbox import decompose_finer, remove_replaced_files
+from app.sandbox import decompose_finer
 from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
@@ -379,18 +379,20 @@ class Runner:
         t = time.perf_counter()
         try:
             new = decompose_finer(self.twin, oid, self.perceived[oid].registered.mesh,
-                                  self.rec.object_dir(oid) / "body", self.config.bodies)
+                                  self.rec.object_dir(oid) / "body", self.config.bodies, body)
         except (BodyError, ValueError) as e:
-            self.rec.event("twin", "refine_failed", object=oid, reason=str(e))
-            return None
-        if new is None:
-            return None
+            new, reason = None, str(e)
+        else:
+            reason = "nothing finer: the first decomposition fell back, or the finer one has no more parts"
         ms = 1000 * (time.perf_counter() - t)
-        remove_replaced_files(body, new)  # body/ holds the body in use
-        self.bodies[oid] = (new, bounds)
-        self.refined.add(new.urdf)
         self._stage("twin", ms)
         self.compute_s += ms / 1000
+        self.refined.add(body.urdf)
+        if new is None:
+            self.rec.event("twin", "refine_failed", object=oid, reason=reason, ms=ms)
+            return None
+        self.bodies[oid] = (new, bounds)
+        self.refined.add(new.urdf)
         self.rec.event("twin", "refined", object=oid, n_convex=[body.n_convex, new.n_convex], ms=ms)
         return (f"decomposed again at CoACD threshold {self.config.bodies.refine_threshold:g}: {body.n_convex} -> "
                 f"{new.n_convex} convex parts ({ms:.0f} ms)")

@@ -91,17 +91,34 @@ def body_config(config) -> BodyConfig:
     return config.bodies
 
 
-def decompose_finer(twin, name: str, mesh_world: trimesh.Trimesh, folder: Path, config: BodyConfig) -> TwinBody | None:
-    """Make the twin body ``name`` again from ``mesh_world`` with the finer decomposition of
-    :func:`robot.bodies.refined` (files into ``folder``) and put it in the twin in place of the
-    old one, at its pose; None when there is nothing finer to do. For grasps the old body's convex
-    parts hide (:meth:`GraspValidator.hidden_by_decomposition`)."""
+def decompose_finer(twin, name: str, mesh_world: trimesh.Trimesh, folder: Path, config: BodyConfig,
+                    old: TwinBody) -> TwinBody | None:
+    """Make the twin body ``name`` (now ``old``) again from ``mesh_world`` with the finer
+    decomposition of :func:`robot.bodies.refined` (files into ``folder``) and put it in the twin
+    in place of the old one, at its pose, removing the old body's files from ``folder``. For
+    grasps the old body's convex parts hide (:meth:`GraspValidator.hidden_by_decomposition`).
+
+    None, the twin unchanged, when there is nothing finer to do: no finer config, the old body
+    already a fallback (its backend timed out or failed: a finer CoACD would not do better), or a
+    result that fell back itself or has no more parts than the old one."""
     finer = refined(config)
-    if finer is None:
+    if finer is None or old.decomposition != config.decomposition:
         return None
     body = make_body(mesh_world, folder, name, finer)
+    if body.decomposition != "coacd" or body.n_convex <= old.n_convex:
+        _delete_files(body, keep=old)
+        return None
     twin.update_body(name, body, twin.body_pose(name))
+    _delete_files(old, keep=body, folder=body.urdf.parent)  # not another object's, whose body it reused
     return body
+
+
+def _delete_files(body: TwinBody, keep: TwinBody, folder: Path | None = None) -> None:
+    """Delete ``body``'s files that ``keep`` does not use (only those in ``folder`` when given)."""
+    kept = {keep.urdf, keep.visual_obj, keep.collision_obj}
+    for f in (body.urdf, body.visual_obj, body.collision_obj):
+        if f not in kept and (folder is None or f.parent == folder):
+            f.unlink(missing_ok=True)
 
 
 def execution_config(config) -> ExecutionConfig:
@@ -227,8 +244,7 @@ def run_sandbox(config, *, object_dir: Path | None = None, mesh: Path | None = N
         seconds = t_sample + results.seconds
         hidden = [] if results.valid else validator.hidden_by_decomposition(results, world_mesh, name)
         coarse = body
-        if hidden and (finer := decompose_finer(twin, name, world_mesh, out / "body", body_config(config))):
-            remove_replaced_files(coarse, finer)
+        if hidden and (finer := decompose_finer(twin, name, world_mesh, out / "body", body_config(config), body)):
             body = finer
             progress(f"{len(hidden)} grasps met only the body's {coarse.n_convex} convex parts, not its mesh: "
                      f"decomposed again into {body.n_convex} parts ({body.timings_ms.get('decompose', 0):.0f} ms)")
@@ -252,15 +268,6 @@ def run_sandbox(config, *, object_dir: Path | None = None, mesh: Path | None = N
                            "validation": results.seconds * 1000},
             "physics_trials": results.physics_trials, "body": body.to_dict(out), "gripper": gripper.summary(),
             "json": str(json_path), "png": str(png_path)}
-
-
-def remove_replaced_files(old: TwinBody, new: TwinBody) -> None:
-    """Delete the files of a replaced body that the new one does not use (its folder holds the
-    body in use)."""
-    keep = {new.urdf, new.visual_obj, new.collision_obj}
-    for f in (old.urdf, old.visual_obj, old.collision_obj):
-        if f.parent == new.urdf.parent and f not in keep:
-            f.unlink(missing_ok=True)
 
 
 def rank(results: list[GraspResult]) -> list[GraspResult]:

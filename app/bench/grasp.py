@@ -145,7 +145,7 @@ def _trial(world: World, twin: Twin, validator: GraspValidator, model: ObjectMod
             checked = list(free.verdicts.values()) if free is not None else list(full)
             t = time.perf_counter()
             # as the task runner does: where the convex parts hid grasps the mesh has, decompose finer
-            finer = (decompose_finer(twin, name, mesh, folder, bcfg)
+            finer = (decompose_finer(twin, name, mesh, folder, bcfg, body)
                      if not full.valid and validator.hidden_by_decomposition(checked, mesh, name) else None)
             if finer is not None:
                 body = finer

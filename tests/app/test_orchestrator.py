@@ -14,6 +14,7 @@ from app.record import SessionReader
 from perception.frame import back_project
 from perception.transforms import dict_to_matrix, transform_points
 from robot.objects import ObjectModel
+from robot.shapes import write_builtin_set
 
 
 def depth_to_truth_medians(session: Path) -> dict[str, float]:
@@ -172,9 +173,10 @@ def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_p
         calls.append(target)
         return results
     monkeypatch.setattr(GraspValidator, "validate", first_refused)
+    write_builtin_set(tmp_path / "objects", ["mustard_bottle"])  # not convex: CoACD finds parts
     out = tmp_path / "s"
-    assert main(["run", "--n-objects", "1", "--seed", "7", "--out", str(out), "--quiet",
-                 "--set", "bodies.decomposition=hull"]) == 0
+    assert main(["run", "--objects", str(tmp_path / "objects"), "--n-objects", "1", "--seed", "1", "--out", str(out),
+                 "--quiet", "--set", "bodies.decomposition=hull"]) == 0
     rec = SessionReader(out)
     s = rec.summary()
     assert s["successes"] == 1 and len(calls) >= 2 and calls[0] == calls[1], (s["failures"], calls)
