@@ -22,7 +22,9 @@ Order of an attempt (:func:`attempt`):
    point ``place_clearance`` above the rim), planned with the object attached; the gripper's
    state observed again on arrival (a drop during transfer); **lower_into_bin** — straight down
    until the carried mesh is ``release_height`` above the bin's floor or a state would meet the
-   walls (the object is put down, not dropped: a short, repeatable fall); **open** (release);
+   walls, planned past what the twin has in the bin (where it was let go, not where it settled)
+   and executed as a guarded move that stops where the object or the hand touches down
+   (``execution.touchdown_force``): the object is put down, not dropped; **open** (release);
    **rise** — straight back up and ``release_rise`` more, clear of what lies in the bin; **home** —
    planned back with nothing attached.
 
@@ -343,7 +345,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     held_body: list[int] = []
 
     def run(step: Step) -> StepOutcome:
-        o = execute_step(world, step, execution_config, ignore_bodies=held_body)
+        o = execute_step(world, step, execution_config, ignore_bodies=held_body, held=held_body)
         out.steps.append(step)
         out.outcomes.append(o)
         if step.kind == "arm" and step.name in FREE_MOTION_STEPS:
@@ -444,10 +446,14 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     q_above = arm.q()
     z_low = _lowest_point(validator, q_above, attach)
     floor = (twin.scene.T_world_bin @ np.array([0.0, 0.0, 0.0, 1.0]))[2]
+    # what the twin has in the bin lies where it was let go, not where it settled: the descent
+    # plans past it and stops where the object (or the hand) touches down, as a force sensor tells
+    in_bin = tuple(n for n in twin.names if n != target and twin.scene.inside_bin(twin.body_pose(n)[:3, 3]))
     down = descent_into_bin(planner, validator, twin, q_above, target=target, attach=attach, drive=state.drive,
-                            depth=z_low - floor - run_config.release_height)
+                            depth=z_low - floor - run_config.release_height, ignore=in_bin)
     if down is not None:
-        o = run(Step.arm("lower_into_bin", path_trajectory(spec, down, scale, blend), carrying=target))
+        o = run(Step.arm("lower_into_bin", path_trajectory(spec, down, scale, blend), carrying=target,
+                         until="touchdown"))
     out.T_world_released = validator.ik.tcp(arm.q()[None])[0] @ T_tcp_obj  # where the robot let it go
     run(Step.gripper("open"))
     out.placed = True  # released in the bin, holding it until then
@@ -496,16 +502,20 @@ def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: 
 
 
 def descent_into_bin(planner: MotionPlanner, validator: GraspValidator, twin, q_above: np.ndarray, *,
-                     target: str, attach, drive: float, depth: float) -> np.ndarray | None:
+                     target: str, attach, drive: float, depth: float, ignore=()) -> np.ndarray | None:
     """The straight descent (k, n) from ``q_above`` down by at most ``depth`` (m), cut before its
-    first state in collision (the bin's walls or floor, with the carried object; planning margin),
-    or None when not even a 1 cm descent is free."""
+    first state in collision (planning margin): the hand with the carried object against the
+    bin's walls and floor and the twin's bodies but ``ignore``, the hand alone against those too
+    (what the carried object may be put down on, the fingers must not meet). None when not even
+    a 1 cm descent is free."""
     if depth <= 0.01:
         return None
     path = _straight_up(validator, q_above, -depth, step=0.01)
     if path is None:
         return None
-    ok = planner.valid_with(twin, path[1:], exclude=(target,), drive=drive, attach=attach)
+    ok = planner.valid_with(twin, path[1:], exclude=(target, *ignore), drive=drive, attach=attach)
+    if ignore:
+        ok &= planner.valid_with(twin, path[1:], exclude=(target,), drive=drive)
     k = len(ok) if ok.all() else int(np.argmin(ok))  # states before the first invalid one
     return path[:k + 1] if k >= 1 else None
 

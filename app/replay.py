@@ -310,9 +310,12 @@ def execute_attempts(rec: Record, world: World, progress: Callable[[str], None] 
             if a.gripper_command is not None:  # motor set points are not in the saved state
                 world.arm.command_gripper(*a.gripper_command)
         start_gap = float(np.max(np.abs(world.arm.q() - a.q_start)))
-        rows = []
+        rows, held = [], ()
         for step, recorded in zip(a.steps, a.recorded):
-            res = execute_step(world, step, exec_cfg, ignore_bodies=ignore)
+            res = execute_step(world, step, exec_cfg, ignore_bodies=ignore, held=held)
+            if step.kind == "gripper":  # what the hand holds, for a guarded lowering
+                body = res.details.get("holding_body") if step.action == "close" else None
+                held = (int(body),) if body is not None else ()
             row = {"name": step.name, "kind": step.kind, "success": res.success, "holding": res.holding,
                    "reason": res.reason, "duration_s": res.duration_s}
             if recorded:

@@ -44,6 +44,7 @@ makespan counts: motions at the robot's real speed limits, settling, gripper tra
 from __future__ import annotations
 
 import time
+from typing import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,6 +69,7 @@ class ExecutionConfig:
     move_speed_scale: float = field(default=1.0, metadata=spec("", 0.01, 1.0, "move_to, follow_path: fraction of the robot's velocity and acceleration limits"))
     path_blend_rad: float = field(default=0.05, metadata=spec("rad", 0.0, 1.0, "follow_path: corner blend of the dense path's time parameterisation (0: rest at every state)"))
     contact_force_min: float = field(default=0.5, metadata=spec("N", 0.0, 1000.0, "a contact counts from this normal force"))
+    touchdown_force: float = field(default=1.0, metadata=spec("N", 0.0, 1000.0, "a guarded lowering stops once the held object presses on something with this force"))
     gripper_force: float = field(default=0.0, metadata=spec("N", 0.0, 1000.0, "force (N m for revolute joints) limit per gripper joint (0: the robot's gripper.force, urdf/robots.yaml)"))
     gripper_lead_fraction: float = field(default=0.1, metadata=spec("", 0.001, 1.0, "the gripper set point leads the measured drive by this fraction of the stroke while it runs freely: the speed (1: straight to the target under the force limit)"))
     squeeze_fraction: float = field(default=0.5, metadata=spec("", 0.001, 1.0, "and by this once it is slowed by an object: the squeeze"))
@@ -119,12 +121,13 @@ class ExecutionResult:
     final_error_rad: float
     contacts: tuple[Contact, ...] = ()
     reason: str = ""
+    stopped_s: float | None = None
 
     def to_dict(self) -> dict:
         return {"success": self.success, "duration_s": self.duration_s, "settle_s": self.settle_s,
                 "wall_s": self.wall_s, "max_tracking_error_rad": self.max_tracking_error_rad,
                 "final_error_rad": self.final_error_rad, "contacts": [c.to_dict() for c in self.contacts],
-                "reason": self.reason}
+                "reason": self.reason, "stopped_s": self.stopped_s}
 
 
 @dataclass(frozen=True)
@@ -232,7 +235,8 @@ class _ContactLog:
 
 
 def execute_trajectory(world, traj: Trajectory, config: ExecutionConfig = ExecutionConfig(), *,
-                       abort_on_collision: bool = False, watch_bodies=(), ignore_bodies=()) -> ExecutionResult:
+                       abort_on_collision: bool = False, watch_bodies=(), ignore_bodies=(),
+                       stop_when: Callable[[], bool] | None = None) -> ExecutionResult:
     """Stream ``traj`` to the arm's position controllers and hold its end (module notes).
 
     Parameters
@@ -243,6 +247,8 @@ def execute_trajectory(world, traj: Trajectory, config: ExecutionConfig = Execut
     abort_on_collision : stop (hold where the arm is) at the first contact with a watched body
     watch_bodies : body ids whose contacts with the robot count; empty: every other body
     ignore_bodies : body ids whose contacts are expected (an object being grasped or held)
+    stop_when : checked after every physics step; when it returns True the motion stops there,
+        successfully (a guarded move: ``stopped_s`` says when), and the arm holds where it is
 
     Returns
     -------
@@ -267,7 +273,7 @@ def execute_trajectory(world, traj: Trajectory, config: ExecutionConfig = Execut
                                f"(> {config.start_tolerance_rad} rad)")
     steps = int(np.ceil(traj.duration / dt - 1e-9))
     q_ref, qd_ref = _reference(traj, dt * np.arange(steps + 1))
-    max_err, reason, q_hold, streamed = 0.0, "", q_goal, steps * dt
+    max_err, reason, q_hold, streamed, stopped = 0.0, "", q_goal, steps * dt, None
     for k in range(steps):
         # PyBullet's position motor drives the joint to the set point within the step and then on
         # at the set velocity: the set point for t reaches the reference for t + dt after the step.
@@ -284,13 +290,30 @@ def execute_trajectory(world, traj: Trajectory, config: ExecutionConfig = Execut
             reason, q_hold, streamed = (f"tracking error {err:.3f} rad > {config.abort_tracking_error_rad} rad "
                                         f"at t={t:.3f} s"), q, t
             break
+        if stop_when is not None and stop_when():
+            q_hold, streamed, stopped = q, t, t
+            break
     settled, at_goal = _settle(world, q_hold, forces, config, log, dt, streamed)
+    if stopped is not None:
+        q_goal = q_hold
     final_err = float(np.max(np.abs(_joint_state(arm)[0] - q_goal)))
     if not reason and not at_goal:
         reason = (f"not at the goal after {config.settle_timeout_s} s: error {final_err:.4f} rad "
                   f"(tolerance {config.goal_tolerance_rad} rad)")
     return ExecutionResult(not reason, streamed + settled, settled, time.perf_counter() - t0, max_err,
-                           final_err, log.contacts(), reason)
+                           final_err, log.contacts(), reason, stopped)
+
+
+def touching_down(world, bodies, force_min: float) -> Callable[[], bool]:
+    """A ``stop_when`` for lowering a held object: True once one of ``bodies`` (world ids: the
+    held object), or the hand itself, presses on anything else with at least ``force_min`` N --
+    the touch a wrist force sensor feels as the load leaves the hand."""
+    client, robot, held = world.client, world.arm.body, tuple(bodies)
+
+    def touched() -> bool:
+        return any(c[2] != robot and c[2] not in held and c[9] >= force_min
+                   for b in (*held, robot) for c in client.getContactPoints(bodyA=b))
+    return touched
 
 
 def _describe(c: Contact) -> str:

@@ -12,6 +12,7 @@ Record form (``objects/<id>/trajectory.json`` holds ``{"steps": [...]}``)::
 
     {"kind": "arm", "name": "approach", "carrying": null | "<object id>",
      "trajectory": {"times", "positions", "velocities", "accelerations", "method"},
+     ["until": "touchdown",]  (a guarded move: stops where the held object touches down)
      "outcome": {...}}
     {"kind": "gripper", "name": "close", "action": "close", "outcome": {...}}
 
@@ -24,11 +25,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot.execution import ExecutionConfig, close_gripper, execute_trajectory, open_gripper
+from robot.execution import ExecutionConfig, close_gripper, execute_trajectory, open_gripper, touching_down
 from robot.planning import Trajectory
 
 KINDS = ("arm", "gripper")
 GRIPPER_ACTIONS = ("close", "open")
+UNTIL = (None, "touchdown")
 
 
 @dataclass
@@ -42,6 +44,8 @@ class Step:
     trajectory : Trajectory of the arm joints (rad), arm steps only
     action : "close" | "open", gripper steps only
     carrying : the object id attached to the hand while the step was planned, or None
+    until : arm steps: None (the whole trajectory) or ``"touchdown"``, a guarded move that stops
+        where the held object first presses on something (:func:`robot.execution.touching_down`)
     """
 
     kind: str
@@ -49,18 +53,21 @@ class Step:
     trajectory: Trajectory | None = None
     action: str | None = None
     carrying: str | None = None
+    until: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"step {self.name!r}: kind {self.kind!r} is not one of {KINDS}")
         if self.kind == "arm" and self.trajectory is None:
             raise ValueError(f"arm step {self.name!r} has no trajectory")
+        if self.until not in UNTIL:
+            raise ValueError(f"step {self.name!r}: until {self.until!r} is not one of {UNTIL}")
         if self.kind == "gripper" and self.action not in GRIPPER_ACTIONS:
             raise ValueError(f"gripper step {self.name!r}: action {self.action!r} is not one of {GRIPPER_ACTIONS}")
 
     @classmethod
-    def arm(cls, name: str, trajectory: Trajectory, carrying: str | None = None) -> Step:
-        return cls("arm", name, trajectory=trajectory, carrying=carrying)
+    def arm(cls, name: str, trajectory: Trajectory, carrying: str | None = None, until: str | None = None) -> Step:
+        return cls("arm", name, trajectory=trajectory, carrying=carrying, until=until)
 
     @classmethod
     def gripper(cls, action: str) -> Step:
@@ -75,6 +82,8 @@ class Step:
         d = {"kind": self.kind, "name": self.name, "carrying": self.carrying}
         if self.kind == "arm":
             d["trajectory"] = self.trajectory.to_dict()
+            if self.until is not None:
+                d["until"] = self.until
         else:
             d["action"] = self.action
         return d
@@ -96,7 +105,10 @@ class Step:
             if traj.positions.ndim != 2 or len(traj.times) != len(traj.positions) or len(traj.times) < 1:
                 raise ValueError(f"{where}: 'trajectory' times {traj.times.shape} and positions "
                                  f"{traj.positions.shape} do not match")
-            return cls("arm", str(d["name"]), trajectory=traj, carrying=d.get("carrying"))
+            try:
+                return cls("arm", str(d["name"]), trajectory=traj, carrying=d.get("carrying"), until=d.get("until"))
+            except ValueError as e:
+                raise ValueError(f"{where}: {e}") from None
         try:
             return cls(str(d["kind"]), str(d["name"]), action=d.get("action"), carrying=d.get("carrying"))
         except ValueError as e:
@@ -128,15 +140,18 @@ class StepOutcome:
 
 
 def execute_step(world, step: Step, config: ExecutionConfig = ExecutionConfig(), *,
-                 ignore_bodies=()) -> StepOutcome:
+                 ignore_bodies=(), held=()) -> StepOutcome:
     """Run ``step`` in ``world`` (a World or the Twin) with the execution primitives.
 
     Arm steps start from where the arm is (a trajectory starting further than
     ``config.start_tolerance_rad`` away is refused by :func:`robot.execution.execute_trajectory`);
-    contacts with ``ignore_bodies`` (the object being grasped or carried) are expected.
+    contacts with ``ignore_bodies`` (the object being grasped or carried) are expected. ``held``:
+    the body ids in the hand (the close's ``holding_body``), whose touch-down ends an
+    ``until="touchdown"`` step (with nothing held it runs to its end).
     """
     if step.kind == "arm":
-        res = execute_trajectory(world, step.trajectory, config, ignore_bodies=ignore_bodies)
+        stop = touching_down(world, held, config.touchdown_force) if step.until == "touchdown" and held else None
+        res = execute_trajectory(world, step.trajectory, config, ignore_bodies=ignore_bodies, stop_when=stop)
         return StepOutcome(step.name, "arm", res.success, res.duration_s, None, res.reason, res.to_dict())
     state = close_gripper(world, config) if step.action == "close" else open_gripper(world, config)
     return StepOutcome(step.name, "gripper", True, state.duration_s, state.holding, "", state.to_dict())

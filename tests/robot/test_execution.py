@@ -217,3 +217,34 @@ def test_the_squeeze_holds_a_heavy_box(tmp_path, squeeze, lifts):
         move_to(world, q_lift, cfg, ignore_bodies=[box.body])
         hold(world, 0.5)
         assert (world.object_pose("box")[2, 3] - z0 >= 0.08) == lifts
+
+
+def test_a_guarded_lowering_stops_where_the_held_object_touches_down(tmp_path):
+    """A box lifted 10 cm and lowered along a path that ends 3 cm inside the table: as an
+    ``until="touchdown"`` step it stops where the box meets the table, successfully, the box
+    whole on it; the contact test is False while the box hangs free."""
+    from robot.execution import touching_down
+    from robot.steps import Step, execute_step
+    with world_for("xarm6") as world:
+        arm, h = world.arm, world.scene.table_height
+        box = world.add_object(box_model(tmp_path), pose_to_matrix([*BOX_XY, h + BOX[2] / 2], [0, 0, 0, 1]))
+        world.settle(0.5, 0.005)
+        z_grasp = h + BOX[2] - 0.02
+        q_pre, q_grasp, q_lift = grasp_configurations(arm, *BOX_XY, z_grasp)
+        cfg = ExecutionConfig()
+        move_to(world, q_pre, cfg)
+        move_to(world, q_grasp, cfg, ignore_bodies=[box.body])
+        assert close_gripper(world, cfg).holding_body == box.body
+        move_to(world, q_lift, cfg, ignore_bodies=[box.body])
+        touched = touching_down(world, [box.body], cfg.touchdown_force)
+        assert not touched()  # in the air
+        q_deep, _, _ = arm.ik(top_down([*BOX_XY, z_grasp - 0.03]), q_grasp)
+        traj = time_parameterize(np.array([arm.q(), q_deep]), 0.2 * arm.spec.max_velocity,
+                                 0.2 * arm.spec.max_acceleration, blend=0.0)
+        out = execute_step(world, Step.arm("lower", traj, carrying="box", until="touchdown"), cfg,
+                           ignore_bodies=[box.body], held=[box.body])
+        assert out.success and out.details["stopped_s"] is not None
+        assert out.details["stopped_s"] < traj.duration
+        assert touched()
+        bottom = world.object_pose("box")[2, 3] - BOX[2] / 2
+        assert abs(bottom - h) < 0.005  # put down on the table, not pressed into it

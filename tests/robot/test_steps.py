@@ -50,3 +50,15 @@ def test_execute_steps_in_a_world(config):
         assert total_duration(outcomes) >= outcomes[0].duration_s > 0.3
         far = Step.arm("far", _traj(spec.home, spec.home + 0.5, spec))  # does not start where the arm is
         assert not execute_step(world, far).success
+
+
+def test_a_guarded_step_keeps_its_stop_condition(config):
+    with World(config) as world:
+        spec = world.arm.spec
+        step = Step.arm("lower_into_bin", _traj(spec.home, spec.home + 0.1, spec), carrying="obj_000", until="touchdown")
+    (d,) = json.loads(json.dumps(steps_to_record([step], [])))
+    assert d["until"] == "touchdown" and steps_from_record([d])[0].until == "touchdown"
+    assert "until" not in steps_to_record([Step.arm("x", step.trajectory)], [])[0]  # older records: none
+    d["until"] = "forever"
+    with pytest.raises(ValueError, match="trajectory.json step 0.*until 'forever'"):
+        steps_from_record([d])
