@@ -832,7 +832,7 @@ def _gauss_newton(nh, h, x, m, n, w, hp, xp, tp, wp, scaling: bool) -> np.ndarra
     x' = (1 + ds) R(omega) (x - c) + c + dt. Rows (N, 3) belong to hypothesis h (N,) / hp."""
     wsum = np.bincount(h, w, nh) + np.bincount(hp, wp, nh)
     c = np.stack([np.bincount(h, w * x[:, i], nh) + np.bincount(hp, wp * xp[:, i], nh) for i in range(3)], axis=1)
-    c /= np.maximum(wsum, 1e-18)[:, None]
+    c = c / np.maximum(wsum, 1e-18)[:, None]  # not in place: with no pairs at all, bincount's sums are ints
     u = x - c[h]
     J = np.concatenate([np.cross(u, n), n, np.einsum("ij,ij->i", u, n)[:, None]], axis=1)  # (N, 7)
     Hm, g = _normal_equations(h, J, np.einsum("ij,ij->i", x - m, n), w, nh)

@@ -234,3 +234,14 @@ def test_bad_input_is_named():
         register_fpfh_ransac_icp(g, points, normals=np.zeros((3, 3)))
     with pytest.raises(ValueError, match=r"T_world_camera must be \(4, 4\)"):
         register_fpfh_ransac_icp(g, points, T_world_camera=np.eye(3))
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRATION))
+def test_an_observed_mesh_too_far_for_any_pair_is_reported_failed(name):
+    """50 cm from its points, no correspondence is within reach: a failure with its reason, not
+    an exception (the Gauss-Newton step had divided integer sums in place)."""
+    _, world, _, points = synthetic_case()
+    far = world.copy().apply_translation([0.5, 0.0, 0.0])
+    r = REGISTRATION[name](GeneratedMesh(far, "observed"), points, REGISTRATION_CONFIGS[name](),
+                           T_world_camera=look_at(EYE, world.centroid))
+    assert not r.success and r.reason
