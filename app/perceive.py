@@ -122,6 +122,18 @@ def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int 
         rname, rparams = _backend(config.registration)
         out.registered = timed("registration", REGISTRATION[rname], out.generated, points, rparams, seed=seed,
                                T_world_camera=frame.T_world_camera)
+        first, t_fallback = out.registered, time.perf_counter()
+        for alt in out.generated.alternatives if not first.success else ():
+            # the generator's runner-up, where its choice does not register (a primitive fitted to
+            # part of the points, say): the next best that does is used, and the record says so
+            reg = REGISTRATION[rname](alt, points, rparams, seed=seed, T_world_camera=frame.T_world_camera)
+            if reg.success:
+                out.stage_info["registration_fallback"] = {
+                    "from": out.generated.method, "to": alt.method, "reason": first.reason}
+                out.generated, out.registered = alt, reg
+                break
+        if not first.success:  # the fallback's registrations are registration time too
+            out.timings_ms["registration"] += 1000 * (time.perf_counter() - t_fallback)
         if not out.registered.success:
             out.reason = f"registration failed: {out.registered.reason}"
     except ValueError as e:  # stages raise ValueError for input they cannot use (too few points, ...)

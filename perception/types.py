@@ -46,12 +46,15 @@ class GeneratedMesh:
         needs registration with scale; "observed" — already in the world frame at metric scale: it
         needs ICP refinement only.
     method : which generator / primitive produced it; info : diagnostics (fit residuals, ...)
+    alternatives : the generator's runners-up (GeneratedMesh, best first), which a registration
+        that fails on ``mesh`` may fall back on (:func:`app.perceive.perceive_detection`)
     """
 
     mesh: trimesh.Trimesh
     frame: Literal["canonical", "observed"]
     method: str = ""
     info: dict = field(default_factory=dict)
+    alternatives: list = field(default_factory=list)
 
 
 @dataclass

@@ -30,7 +30,9 @@ least ``primitive_min_fit`` and ``violation`` at most ``primitive_max_violation`
 carving, the best-scoring one among those: it is the simpler explanation and completes the hidden
 side exactly, where the carving can only bound it; the carving is then not computed at all.
 Otherwise the best score wins, normally the carving's. :attr:`GeneratedMesh.info` records the
-winner, every candidate's measures and parameters, the symmetry planes tried and the timings.
+winner, every candidate's measures and parameters, the symmetry planes tried and the timings;
+:attr:`GeneratedMesh.alternatives` the other candidates' meshes, best score first (a registration
+that fails on the winner falls back on them).
 
 Known limits: a hollow object (bowl, mug) is carved with its seen-empty inside, and thin walls
 below two voxels can break up; an object seen along its only symmetry plane (a drill from behind)
@@ -173,10 +175,14 @@ def generate_completion(obs: Observation, config: CompletionConfig | None = None
     winner = _choose(report, cfg)
     mesh = meshes[winner].copy()
     mesh.apply_transform(view.T_world_support)
+    runners_up = sorted((k for k in meshes if k != winner), key=lambda k: -report[k]["score"])
     timings["total"] = 1000 * (time.perf_counter() - t0)
     info = {"winner": winner, "candidates": report, "symmetry": symmetry, "timings_ms": timings,
             "n_points": int(len(view.points)), "volume_m3": float(mesh.volume)}
-    return GeneratedMesh(mesh=mesh, frame="observed", method=f"completion/{winner}", info=info)
+    alternatives = [GeneratedMesh(meshes[k].copy().apply_transform(view.T_world_support), "observed",
+                                  f"completion/{k}") for k in runners_up]
+    return GeneratedMesh(mesh=mesh, frame="observed", method=f"completion/{winner}", info=info,
+                         alternatives=alternatives)
 
 
 def _make_view(obs: Observation, cfg: CompletionConfig) -> _View:

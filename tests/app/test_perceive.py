@@ -91,3 +91,23 @@ def test_record_marks_the_oracle_and_keeps_failures(scene, tmp_path):
         assert set(pj["registration"]) >= {"scale", "T_world_mesh", "fitness", "rmse"}
         assert "total" in pj["timings_ms"] and r.mask(oid).any()
         assert (tmp_path / "s" / "objects" / oid / "mesh_world.obj").exists()
+
+
+def test_a_generation_that_does_not_register_falls_back_on_its_runner_up(scene, monkeypatch):
+    """The generator's choice is a mesh 10 cm off (it cannot register); the runner-up, the real
+    completion, does: it is used and the record says so."""
+    from perception.types import GeneratedMesh
+    world, frame, _ = scene
+    real = GENERATORS["completion"]
+
+    def off_first(obs, cfg=None):
+        g = real(obs, cfg)
+        wrong = GeneratedMesh(g.mesh.copy().apply_translation([0.1, 0.0, 0.0]), "observed", "completion/wrong")
+        return GeneratedMesh(wrong.mesh, "observed", "completion/wrong", alternatives=[g])
+    monkeypatch.setitem(GENERATORS, "completion", off_first)
+    res = perceive(frame, Config(), "")
+    assert len(res.objects) == 2 and all(p.ok for p in res.objects), [p.reason for p in res.objects]
+    for p in res.objects:
+        fb = p.stage_info["registration_fallback"]
+        assert fb["from"] == "completion/wrong" and fb["to"] == p.generated.method != "completion/wrong"
+        assert "fitness" in fb["reason"] or "moved" in fb["reason"]
