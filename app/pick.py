@@ -301,7 +301,9 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
     grasps, results, checked = grasp_step()
     if refine is not None and not any(r.valid for r in results):
+        t = time.perf_counter()
         hidden = validator.hidden_by_decomposition(checked, mesh_world, target)
+        timings["validation"] += 1000 * (time.perf_counter() - t)
         note = refine() if hidden else None
         if note:
             out.notes.append(f"{len(hidden)} grasps met only the body's convex parts, not its mesh: {note}")
@@ -448,6 +450,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     floor = (twin.scene.T_world_bin @ np.array([0.0, 0.0, 0.0, 1.0]))[2]
     # what the twin has in the bin lies where it was let go, not where it settled: the descent
     # plans past it and stops where the object (or the hand) touches down, as a force sensor tells
+    # (keeping the hand clear of those bodies too stopped descents early again, on stale beliefs)
     in_bin = tuple(n for n in twin.names if n != target and twin.scene.inside_bin(twin.body_pose(n)[:3, 3]))
     down = descent_into_bin(planner, validator, twin, q_above, target=target, attach=attach, drive=state.drive,
                             depth=z_low - floor - run_config.release_height, ignore=in_bin)
@@ -504,18 +507,14 @@ def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: 
 def descent_into_bin(planner: MotionPlanner, validator: GraspValidator, twin, q_above: np.ndarray, *,
                      target: str, attach, drive: float, depth: float, ignore=()) -> np.ndarray | None:
     """The straight descent (k, n) from ``q_above`` down by at most ``depth`` (m), cut before its
-    first state in collision (planning margin): the hand with the carried object against the
-    bin's walls and floor and the twin's bodies but ``ignore``, the hand alone against those too
-    (what the carried object may be put down on, the fingers must not meet). None when not even
-    a 1 cm descent is free."""
+    first state in collision (the bin's walls or floor and the twin's bodies but ``ignore``, with
+    the carried object; planning margin), or None when not even a 1 cm descent is free."""
     if depth <= 0.01:
         return None
     path = _straight_up(validator, q_above, -depth, step=0.01)
     if path is None:
         return None
     ok = planner.valid_with(twin, path[1:], exclude=(target, *ignore), drive=drive, attach=attach)
-    if ignore:
-        ok &= planner.valid_with(twin, path[1:], exclude=(target,), drive=drive)
     k = len(ok) if ok.all() else int(np.argmin(ok))  # states before the first invalid one
     return path[:k + 1] if k >= 1 else None
 
