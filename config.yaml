@@ -356,7 +356,7 @@ execution:
   move_speed_scale: 1.0           # move_to, follow_path: fraction of the robot's velocity and acceleration limits
   path_blend_rad: 0.05            # rad, follow_path: corner blend of the dense path's time parameterisation (0: rest at every state)
   contact_force_min: 0.5          # N, a contact counts from this normal force
-  touchdown_force: 1.0            # N, a guarded lowering stops once the held object presses on something with this force
+  touchdown_force: 1.0            # N, a guarded lowering stops once the held object and the hand press on something with this much more force than at its start
   gripper_force: 0.0              # N, force (N m for revolute joints) limit per gripper joint (0: the robot's gripper.force, urdf/robots.yaml)
   gripper_lead_fraction: 0.1      # the gripper set point leads the measured drive by this fraction of the stroke while it runs freely: the speed (1: straight to the target under the force limit)
   squeeze_fraction: 0.5           # and by this once it is slowed by an object: the squeeze

@@ -69,7 +69,7 @@ class ExecutionConfig:
     move_speed_scale: float = field(default=1.0, metadata=spec("", 0.01, 1.0, "move_to, follow_path: fraction of the robot's velocity and acceleration limits"))
     path_blend_rad: float = field(default=0.05, metadata=spec("rad", 0.0, 1.0, "follow_path: corner blend of the dense path's time parameterisation (0: rest at every state)"))
     contact_force_min: float = field(default=0.5, metadata=spec("N", 0.0, 1000.0, "a contact counts from this normal force"))
-    touchdown_force: float = field(default=1.0, metadata=spec("N", 0.0, 1000.0, "a guarded lowering stops once the held object presses on something with this force"))
+    touchdown_force: float = field(default=1.0, metadata=spec("N", 0.0, 1000.0, "a guarded lowering stops once the held object and the hand press on something with this much more force than at its start"))
     gripper_force: float = field(default=0.0, metadata=spec("N", 0.0, 1000.0, "force (N m for revolute joints) limit per gripper joint (0: the robot's gripper.force, urdf/robots.yaml)"))
     gripper_lead_fraction: float = field(default=0.1, metadata=spec("", 0.001, 1.0, "the gripper set point leads the measured drive by this fraction of the stroke while it runs freely: the speed (1: straight to the target under the force limit)"))
     squeeze_fraction: float = field(default=0.5, metadata=spec("", 0.001, 1.0, "and by this once it is slowed by an object: the squeeze"))
@@ -305,15 +305,18 @@ def execute_trajectory(world, traj: Trajectory, config: ExecutionConfig = Execut
 
 
 def touching_down(world, bodies, force_min: float) -> Callable[[], bool]:
-    """A ``stop_when`` for lowering a held object: True once one of ``bodies`` (world ids: the
-    held object), or the hand itself, presses on anything else with at least ``force_min`` N --
-    the touch a wrist force sensor feels as the load leaves the hand."""
+    """A ``stop_when`` for lowering a held object: True once ``bodies`` (world ids: the held
+    object) and the hand together press on everything else with at least ``force_min`` N more
+    than when it was made (at the start of the lowering: an object already leaning on a wall
+    there does not stop it at once) -- the change a wrist force sensor feels as the load leaves
+    the hand."""
     client, robot, held = world.client, world.arm.body, tuple(bodies)
 
-    def touched() -> bool:
-        return any(c[2] != robot and c[2] not in held and c[9] >= force_min
-                   for b in (*held, robot) for c in client.getContactPoints(bodyA=b))
-    return touched
+    def pressing() -> float:
+        return float(sum(c[9] for b in (*held, robot) for c in client.getContactPoints(bodyA=b)
+                         if c[2] != robot and c[2] not in held))
+    start = pressing()
+    return lambda: pressing() >= start + force_min
 
 
 def _describe(c: Contact) -> str:
