@@ -65,7 +65,6 @@ import numpy as np
 from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
-from app.sandbox import decompose_finer
 from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
@@ -371,15 +370,15 @@ class Runner:
             self.rec.event("twin", "removed", object=oid, reason="the arm stands where it was believed to lie")
 
     def _refine(self, oid: str) -> str | None:
-        """Decompose ``oid``'s twin body again, finer (:func:`robot.bodies.refined`), into its own
-        folder; a note of what changed, or None when there is nothing finer to do."""
+        """Decompose ``oid``'s twin body again, finer (:meth:`robot.twin.Twin.decompose_finer`),
+        into its own folder; a note of what changed, or None when there is nothing finer to do."""
         body, bounds = self.bodies[oid]
         if body.urdf in self.refined:  # a reused body may have been refined already
             return None
         t = time.perf_counter()
         try:
-            new = decompose_finer(self.twin, oid, self.perceived[oid].registered.mesh,
-                                  self.rec.object_dir(oid) / "body", self.config.bodies, body)
+            new = self.twin.decompose_finer(oid, self.perceived[oid].registered.mesh,
+                                            self.rec.object_dir(oid) / "body", self.config.bodies)
         except (BodyError, ValueError) as e:
             new, reason = None, str(e)
         else:

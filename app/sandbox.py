@@ -15,7 +15,7 @@ Then the grasps are sampled on that mesh (the sampler of ``config.grasping``, wi
 dimensions measured from the URDF, :meth:`grasping.gripper.GripperModel.params`) and validated in
 the twin (:mod:`grasping.validation`); where none is valid and some were refused only by the
 body's convex parts, not by its mesh, the body is decomposed again finer
-(:func:`decompose_finer`) and the same candidates validated again. Outputs, in ``out``:
+(:meth:`robot.twin.Twin.decompose_finer`) and the same candidates validated again. Outputs, in ``out``:
 
 - ``grasps.json``: ``{"grasps": [{"pose", "width", "score", "valid", "checks": {"collision",
   "reachable", "physics"}, "reason"}], "seconds"}``, every candidate, ranked (valid ones first,
@@ -49,7 +49,7 @@ from grasping.samplers import SAMPLER_CONFIGS, SAMPLERS
 from grasping.validation import GraspResult, GraspValidator, ValidationConfig
 from perception.frame import project
 from perception.transforms import invert, look_at, transform_points
-from robot.bodies import BodyConfig, TwinBody, make_body, refined
+from robot.bodies import BodyConfig, make_body
 from robot.camera import Camera
 from robot.execution import ExecutionConfig
 from robot.objects import ObjectModel, ObjectSetError
@@ -89,36 +89,6 @@ def validation_config(config) -> ValidationConfig:
 
 def body_config(config) -> BodyConfig:
     return config.bodies
-
-
-def decompose_finer(twin, name: str, mesh_world: trimesh.Trimesh, folder: Path, config: BodyConfig,
-                    old: TwinBody) -> TwinBody | None:
-    """Make the twin body ``name`` (now ``old``) again from ``mesh_world`` with the finer
-    decomposition of :func:`robot.bodies.refined` (files into ``folder``) and put it in the twin
-    in place of the old one, at its pose, removing the old body's files from ``folder``. For
-    grasps the old body's convex parts hide (:meth:`GraspValidator.hidden_by_decomposition`).
-
-    None, the twin unchanged, when there is nothing finer to do: no finer config, the old body
-    already a fallback (its backend timed out or failed: a finer CoACD would not do better), or a
-    result that fell back itself or has no more parts than the old one."""
-    finer = refined(config)
-    if finer is None or old.decomposition != config.decomposition:
-        return None
-    body = make_body(mesh_world, folder, name, finer)
-    if body.decomposition != "coacd" or body.n_convex <= old.n_convex:
-        _delete_files(body, keep=old)
-        return None
-    twin.update_body(name, body, twin.body_pose(name))
-    _delete_files(old, keep=body, folder=body.urdf.parent)  # not another object's, whose body it reused
-    return body
-
-
-def _delete_files(body: TwinBody, keep: TwinBody, folder: Path | None = None) -> None:
-    """Delete ``body``'s files that ``keep`` does not use (only those in ``folder`` when given)."""
-    kept = {keep.urdf, keep.visual_obj, keep.collision_obj}
-    for f in (body.urdf, body.visual_obj, body.collision_obj):
-        if f not in kept and (folder is None or f.parent == folder):
-            f.unlink(missing_ok=True)
 
 
 def execution_config(config) -> ExecutionConfig:
@@ -244,7 +214,7 @@ def run_sandbox(config, *, object_dir: Path | None = None, mesh: Path | None = N
         seconds = t_sample + results.seconds
         hidden = [] if results.valid else validator.hidden_by_decomposition(results, world_mesh, name)
         coarse = body
-        if hidden and (finer := decompose_finer(twin, name, world_mesh, out / "body", body_config(config), body)):
+        if hidden and (finer := twin.decompose_finer(name, world_mesh, out / "body", body_config(config))):
             body = finer
             progress(f"{len(hidden)} grasps met only the body's {coarse.n_convex} convex parts, not its mesh: "
                      f"decomposed again into {body.n_convex} parts ({body.timings_ms.get('decompose', 0):.0f} ms)")

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Iterator
 
 import fcl
@@ -46,7 +47,7 @@ import numpy as np
 import pybullet
 import trimesh
 
-from robot.bodies import BodyError, TwinBody, read_obj_parts
+from robot.bodies import BodyConfig, BodyError, TwinBody, make_body, read_obj_parts, refined
 from robot.collision import CollisionScene
 from robot.world import Simulation
 
@@ -131,6 +132,33 @@ class Twin(Simulation):
         content hash, so PyBullet's mesh cache cannot serve the old shape); returns the new id."""
         self.remove_body(name)
         return self.add_body(name, body, T_world_body)
+
+    def decompose_finer(self, name: str, mesh_world: trimesh.Trimesh, folder: Path, config: BodyConfig) -> TwinBody | None:
+        """Make body ``name`` again from ``mesh_world`` (the mesh it was made from, world frame)
+        with the finer decomposition of :func:`robot.bodies.refined`, files into ``folder``, and
+        put it in place of the old one at its pose, the old body's files in ``folder`` removed.
+        For grasps the old body's convex parts hide
+        (:meth:`grasping.validation.GraspValidator.hidden_by_decomposition`).
+
+        Returns the new body, or None, the twin unchanged, when there is nothing finer to do: no
+        finer config, the old body already a fallback (its backend timed out or failed: a finer
+        CoACD would not do better), or a result that fell back itself or has no more parts.
+
+        Raises
+        ------
+        KeyError for an unknown body; BodyError when the mesh cannot become a body.
+        """
+        old = self.body(name)
+        finer = refined(config)
+        if finer is None or old.decomposition != config.decomposition:
+            return None
+        new = make_body(mesh_world, folder, name, finer)
+        if new.decomposition != "coacd" or new.n_convex <= old.n_convex:
+            _delete_files(new, keep=old)
+            return None
+        self.update_body(name, new, self.body_pose(name))
+        _delete_files(old, keep=new, folder=new.urdf.parent)  # not another object's, whose body it reused
+        return new
 
     def body_pose(self, name: str) -> np.ndarray:
         """(4, 4) world pose of the body's base-link frame (not PyBullet's centre-of-mass frame)."""
@@ -252,3 +280,11 @@ class Twin(Simulation):
 def _fcl_convex(part: trimesh.Trimesh) -> fcl.Convex:
     faces = np.hstack([np.full((len(part.faces), 1), 3), part.faces]).astype(np.int64).ravel()
     return fcl.Convex(np.asarray(part.vertices, float), len(part.faces), faces)
+
+
+def _delete_files(body: TwinBody, keep: TwinBody, folder: Path | None = None) -> None:
+    """Delete ``body``'s files that ``keep`` does not use (only those in ``folder`` when given)."""
+    kept = {keep.urdf, keep.visual_obj, keep.collision_obj}
+    for f in (body.urdf, body.visual_obj, body.collision_obj):
+        if f not in kept and (folder is None or f.parent == folder):
+            f.unlink(missing_ok=True)

@@ -43,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from app.record import write_json_atomic
-from app.sandbox import body_config, decompose_finer, execution_config, resting_pose, sampler_of, validation_config
+from app.sandbox import body_config, execution_config, resting_pose, sampler_of, validation_config
 from grasping.gripper import GripperModel
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, pose_dict, transform_points
@@ -145,7 +145,7 @@ def _trial(world: World, twin: Twin, validator: GraspValidator, model: ObjectMod
             checked = list(free.verdicts.values()) if free is not None else list(full)
             t = time.perf_counter()
             # as the task runner does: where the convex parts hid grasps the mesh has, decompose finer
-            finer = (decompose_finer(twin, name, mesh, folder, bcfg, body)
+            finer = (twin.decompose_finer(name, mesh, folder, bcfg)
                      if not full.valid and validator.hidden_by_decomposition(checked, mesh, name) else None)
             if finer is not None:
                 body = finer

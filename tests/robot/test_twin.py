@@ -161,3 +161,30 @@ def test_observers_and_fcl_objects_mirror_the_bodies(clean, bodies):
     assert best == pytest.approx(pb, abs=5e-4) and best > 0.01
     mesh = twin.collision_mesh("ell")
     assert len(mesh.faces) == sum(len(p.faces) for p in twin.collision_parts("ell"))
+
+
+def test_decompose_finer_replaces_a_hull_that_fills_a_waist_and_leaves_a_convex_body(twin, tmp_path, dumbbell):
+    """A dumbbell made as one hull is made again in parts, in place, its old files gone; a box
+    (convex: nothing finer) and the dumbbell once more (no more parts to find) are left as they are."""
+    h = twin.scene.table_height
+    mesh = dumbbell(0.40, 0.15, h)
+    hull = BodyConfig(decomposition="hull")
+    old = make_body(mesh, tmp_path, "bell", hull)
+    twin.add_body("bell", old)
+    box = trimesh.creation.box((0.05, 0.05, 0.05)).apply_translation([0.55, -0.15, h + 0.025])
+    twin.add_body("cube", make_body(box, tmp_path / "cube", "cube", hull))
+    try:
+        before = twin.body_pose("bell")
+        new = twin.decompose_finer("bell", mesh, tmp_path, hull)
+        assert new is not None and new.n_convex >= 3 and twin.body("bell") is new
+        assert len(twin.collision_parts("bell")) == new.n_convex
+        assert np.allclose(twin.body_pose("bell"), before, atol=1e-6)
+        assert not old.collision_obj.exists() and not old.urdf.exists() and new.urdf.exists()
+        cube = twin.body("cube")
+        assert twin.decompose_finer("cube", box, tmp_path / "cube", hull) is None and twin.body("cube") is cube
+        assert sorted(p.name for p in (tmp_path / "cube").iterdir()) == sorted(
+            p.name for p in (cube.urdf, cube.visual_obj, cube.collision_obj))  # the trial's files removed
+        assert twin.decompose_finer("bell", mesh, tmp_path, BodyConfig()) is None  # already that fine: no more parts
+    finally:
+        twin.remove_body("bell")
+        twin.remove_body("cube")
