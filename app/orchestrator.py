@@ -73,7 +73,7 @@ from perception.change import changed_region
 from perception.params import spec
 from perception.segmentation.prompt import select
 from perception.transforms import pose_dict
-from robot.bodies import BodyError, make_body
+from robot.bodies import BodyError, make_body, refined
 from robot.execution import ExecutionConfig
 from robot.objects import builtin_object_set, load_object_set
 from robot.steps import steps_to_record
@@ -369,12 +369,16 @@ class Runner:
             self.in_bin.discard(oid)
             self.rec.event("twin", "removed", object=oid, reason="the arm stands where it was believed to lie")
 
+    def _can_refine(self, oid: str) -> bool:
+        """Whether ``oid``'s twin body may be decomposed again, finer: not done already (a reused
+        body may have been), and a finer decomposition exists (:func:`robot.bodies.refined`)."""
+        body = self.bodies[oid][0]
+        return body.urdf not in self.refined and refined(self.config.bodies, body) is not None
+
     def _refine(self, oid: str) -> str | None:
         """Decompose ``oid``'s twin body again, finer (:meth:`robot.twin.Twin.decompose_finer`),
         into its own folder; a note of what changed, or None when there is nothing finer to do."""
         body, bounds = self.bodies[oid]
-        if body.urdf in self.refined:  # a reused body may have been refined already
-            return None
         t = time.perf_counter()
         try:
             new = self.twin.decompose_finer(oid, self.perceived[oid].registered.mesh,
@@ -382,7 +386,7 @@ class Runner:
         except (BodyError, ValueError) as e:
             new, reason = None, str(e)
         else:
-            reason = "nothing finer: the first decomposition fell back, or the finer one has no more parts"
+            reason = "nothing finer: the finer decomposition fell back or has no more parts"
         ms = 1000 * (time.perf_counter() - t)
         self._stage("twin", ms)
         self.compute_s += ms / 1000
@@ -418,7 +422,8 @@ class Runner:
             res = attempt(self.world, self.twin, oid, planner=self.planner, validator=self.validator,
                           sampler=sampler_fn, sampler_config=scfg, mesh_world=mesh, run_config=self.rc,
                           execution_config=self.exec_cfg, rng=self.rng, progress=self.progress,
-                          refine=lambda: self._refine(oid))
+                          # only where it can help: the check for hidden grasps meshes the target exactly
+                          refine=(lambda: self._refine(oid)) if self._can_refine(oid) else None)
         except KeyboardInterrupt:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it

@@ -160,11 +160,15 @@ class BodyConfig:
         "unit": "", "lo": 0, "hi": None, "doc": "seed of CoACD's random search"})
 
 
-def refined(config: BodyConfig) -> BodyConfig | None:
+def refined(config: BodyConfig, body: "TwinBody | None" = None) -> BodyConfig | None:
     """The config a body is decomposed again with when its convex parts hide a concavity a grasp
-    needs (CoACD at ``refine_threshold``), or None when that would not be finer (or is off)."""
+    needs (CoACD at ``refine_threshold``), or None when that would not be finer (or is off), or,
+    given the ``body`` made with ``config``, when its decomposition was a fallback (the configured
+    backend timed out or failed: a finer CoACD would not do better)."""
     if not config.refine_threshold or (config.decomposition == "coacd"
                                        and config.refine_threshold >= config.coacd_threshold):
+        return None
+    if body is not None and body.decomposition != config.decomposition:
         return None
     return replace(config, decomposition="coacd", coacd_threshold=config.refine_threshold)
 

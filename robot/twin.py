@@ -149,8 +149,8 @@ class Twin(Simulation):
         KeyError for an unknown body; BodyError when the mesh cannot become a body.
         """
         old = self.body(name)
-        finer = refined(config)
-        if finer is None or old.decomposition != config.decomposition:
+        finer = refined(config, old)
+        if finer is None:
             return None
         new = make_body(mesh_world, folder, name, finer)
         if new.decomposition != "coacd" or new.n_convex <= old.n_convex:

@@ -520,9 +520,9 @@ def segment(frame, prompt: str = "", config=None, *, workspace, truth=None,
 
     # 5. objects apart in 3D, attributes and detections
     masks = []
-    zf = np.where(zs > 0, zs, np.nan)
-    jumps = np.nan_to_num(ndimage.maximum_filter(np.nan_to_num(zf, nan=-np.inf), 3)
-                          - ndimage.minimum_filter(np.nan_to_num(zf, nan=np.inf), 3), nan=np.inf, posinf=np.inf)
+    # depth range over each pixel's 3 x 3 neighbours with a reading (_split_3d leaves out the jumps)
+    jumps = (ndimage.maximum_filter(np.where(zs > 0, zs, -np.inf), 3)
+             - ndimage.minimum_filter(np.where(zs > 0, zs, np.inf), 3)) if cfg.split_cell > 0 else None
     for k, sl in enumerate(ndimage.find_objects(final), 1):
         if sl is not None:
             masks += [(sl, p) for p in _split_3d(final[sl] == k, sl, (y0, x0), z, zs, jumps, hs, ray, t, area_px, cfg)]
