@@ -246,6 +246,8 @@ registration:
     max_rmse: 0.003               # m, fail above this RMS inlier distance
     quality_points: 2000          # fitness and rmse are measured on at most this many of the observed points (evenly strided)
     min_points: 30                # fewer observed points is an error
+  fragment_distance: 0.01         # m, an object whose observed points lie this close to a larger registered object's mesh ...
+  fragment_fraction: 0.8          # ... at least this fraction of them, is a piece of it (a mask segmentation cut off): no twin body, no target (0: off)
 
 grasping:
   sampler: antipodal              # antipodal | centroid; antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations
@@ -368,8 +370,10 @@ execution:
 
 run:
   prompt: ""                      # objects to pick (segmentation prompt; empty: all); --prompt overrides
-  max_attempts_per_object: 3      # attempts on one physical object before it is skipped
-  max_attempts: 0                 # attempts in all (0: max_attempts_per_object x objects on the table)
+  max_attempts_per_object: 3      # attempts that moved the robot (a grasp tried) on one physical object before it is skipped
+  max_dry_attempts: 3             # attempts on one object that fail before the robot moves (no grasp, no plan) while the scene stays as it is; the object is tried again once the robot changed the scene
+  max_attempts_per_object_in_all: 8 # attempts of any kind on one physical object before it is skipped
+  max_attempts: 0                 # attempts in all (0: max_attempts_per_object_in_all x objects on the table)
   max_frames: 0                   # frames captured at most (0: 2 x max_attempts + 2)
   grasp_candidates: 64            # grasps sampled per attempt
   sample_collision_free: true     # the sampler keeps only grasps whose gripper clears the twin (neighbours, bin, table), checked as it samples; false: the first grasp_candidates by score, checked afterwards

@@ -149,6 +149,11 @@ class RegistrationConfig:
         doc="fpfh_ransac_icp: initial scale, FPFH + RANSAC with scale, ICP (default, the paper's); icp: ICP only"))
     fpfh_ransac_icp: FpfhRansacIcpConfig = FpfhRansacIcpConfig()
     icp: IcpConfig = IcpConfig()
+    fragment_distance: float = field(default=0.01, metadata=spec("m", lo=0.0, hi=0.1, doc=(
+        "an object whose observed points lie this close to a larger registered object's mesh ...")))
+    fragment_fraction: float = field(default=0.8, metadata=spec(lo=0.0, hi=1.0, doc=(
+        "... at least this fraction of them, is a piece of it (a mask segmentation cut off): no twin body, "
+        "no target (0: off)")))
 
 
 @dataclass(frozen=True)

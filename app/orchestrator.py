@@ -7,12 +7,16 @@
    (:func:`perception.segmentation.prompt.select`); every registered object, target or not,
    becomes a twin body (:func:`robot.bodies.make_body`) so that grasps and motions avoid it.
 2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
-   attempts, not yet attempted on its current perception, and not *blocked* (another body rests
-   on it: overlapping footprints, its bottom at or above this one's top less 1 cm); the most
-   free-standing first (largest horizontal gap to its nearest neighbour). A failed object waits
-   while others are tried; when every remaining target has been tried, the runner looks again (a
-   new frame, perceived anew: new object ids, so each object folder records one attempt) and
-   retries.
+   attempts that moved the robot, not yet attempted on its current perception *in the current
+   scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
+   above this one's top less 1 cm); the most free-standing first (largest horizontal gap to its
+   nearest neighbour). A failed object waits while others are tried. An attempt that fails before
+   the robot moves (no grasp clears the neighbours, none reachable, no plan) says as much about
+   the scene as about the object: it counts against ``run.max_dry_attempts`` only while the scene
+   stays as it is, and the object is tried again once the robot has changed the scene (any attempt
+   that moved it), on its current perception or a new one. When every remaining target has been
+   tried in the current scene, the runner looks again (a new frame, perceived anew: new object
+   ids, so each object folder records one attempt) and retries.
 3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
    against the twin, steps executed in the world, the gripper observed).
 4. **observe**: a new frame after anything moved (the change in the bin's visible part is recorded
@@ -86,8 +90,10 @@ class RunConfig:
     """The task runner's loop."""
 
     prompt: str = field(default="", metadata=spec(doc="objects to pick (segmentation prompt; empty: all); --prompt overrides"))
-    max_attempts_per_object: int = field(default=3, metadata=spec("", 1, 100, "attempts on one physical object before it is skipped"))
-    max_attempts: int = field(default=0, metadata=spec("", 0, 10000, "attempts in all (0: max_attempts_per_object x objects on the table)"))
+    max_attempts_per_object: int = field(default=3, metadata=spec("", 1, 100, "attempts that moved the robot (a grasp tried) on one physical object before it is skipped"))
+    max_dry_attempts: int = field(default=3, metadata=spec("", 1, 100, "attempts on one object that fail before the robot moves (no grasp, no plan) while the scene stays as it is; the object is tried again once the robot changed the scene"))
+    max_attempts_per_object_in_all: int = field(default=8, metadata=spec("", 1, 1000, "attempts of any kind on one physical object before it is skipped"))
+    max_attempts: int = field(default=0, metadata=spec("", 0, 10000, "attempts in all (0: max_attempts_per_object_in_all x objects on the table)"))
     max_frames: int = field(default=0, metadata=spec("", 0, 10000, "frames captured at most (0: 2 x max_attempts + 2)"))
     grasp_candidates: int = field(default=64, metadata=spec("", 1, 10000, "grasps sampled per attempt"))
     sample_collision_free: bool = field(default=True, metadata=spec(doc="the sampler keeps only grasps whose gripper clears the twin (neighbours, bin, table), checked as it samples; false: the first grasp_candidates by score, checked afterwards"))
@@ -124,7 +130,10 @@ class Track:
 
     id: int
     xy: np.ndarray
-    attempts: int = 0
+    attempts: int = 0  # of any kind
+    executed: int = 0  # attempts that moved the robot
+    dry: int = 0  # attempts that failed before the robot moved, in the scene ``dry_scene``
+    dry_scene: int = -1  # the scene (Runner.sequence: executed attempts so far) of those
     placed: bool = False
     gone: bool = False
     object_id: str | None = None  # its current perception (twin body name), if registered
@@ -183,7 +192,7 @@ class Runner:
         self.n_frames = 0
         self.sequence = 0
         self.frame = None
-        self.attempted: set[str] = set()  # object ids (perceptions) attempted: each at most once
+        self.attempted: set[tuple[str, int]] = set()  # (object id, scene) attempted: each once per scene
         self.in_bin: set[str] = set()  # twin bodies the robot placed in the bin, where it let them go
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
@@ -277,8 +286,11 @@ class Runner:
         tracks = self._match(ids, targets)
         for oid in ids:
             p = self.perceived[oid]
-            record_perceived(self.rec, oid, self.fid, p, track=tracks[oid], target=self.tracks[tracks[oid]].target,
-                             body_from=self.body_from.get(oid), seed=seed)
+            track = tracks[oid]
+            record_perceived(self.rec, oid, self.fid, p, track=track,
+                             target=track is not None and self.tracks[track].target,
+                             body_from=self.body_from.get(oid), seed=seed,
+                             fragment_of=None if p.fragment_of is None else ids[p.fragment_of])
             self.rec.event("perception", "object", object=oid, frame=self.fid, ok=p.ok, reason=p.reason,
                            label=p.detection.label, track=tracks[oid])
         self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids})
@@ -292,12 +304,15 @@ class Runner:
 
     def _match(self, ids: list[str], targets: set[int]) -> dict[str, int]:
         """Match perceived objects to tracks by horizontal position; unmatched ones are new.
-        Returns object id -> track id."""
+        Returns object id -> track id (None for a fragment of another object)."""
         out = {}
         open_tracks = [t for t in self.tracks if not (t.placed or t.gone)]
         taken = set()
         seen = set()
         for i, oid in enumerate(ids):
+            if self.perceived[oid].fragment_of is not None:  # a piece of another object: no track
+                out[oid] = None
+                continue
             xy = self._position(oid)[:2]
             best, dist = None, self.rc.match_distance
             for t in open_tracks:
@@ -333,10 +348,22 @@ class Runner:
                 return True
         return False
 
+    def _has_attempts_left(self, t: Track) -> bool:
+        """Whether the track may be tried (again) in the current scene (module notes, 2.)."""
+        rc = self.rc
+        dry = t.dry if t.dry_scene == self.sequence else 0
+        return (t.target and not (t.placed or t.gone) and t.executed < rc.max_attempts_per_object
+                and dry < rc.max_dry_attempts and t.attempts < rc.max_attempts_per_object_in_all)
+
+    def _count_attempt(self, t: Track, moved: bool) -> None:
+        if moved:
+            t.executed += 1
+        else:
+            t.dry, t.dry_scene = (t.dry + 1 if t.dry_scene == self.sequence else 1), self.sequence
+
     def candidates(self) -> list[Track]:
-        limit = self.rc.max_attempts_per_object
-        out = [t for t in self.tracks if t.target and not (t.placed or t.gone) and t.attempts < limit
-               and t.object_id not in self.attempted]
+        out = [t for t in self.tracks if self._has_attempts_left(t)
+               and (t.object_id, self.sequence) not in self.attempted]
         base = self.world.arm.T_world_base[:2, 3]
 
         def key(t: Track):
@@ -458,6 +485,7 @@ class Runner:
                "executed": bool(res.steps), "collisions": list(res.collisions),
                "success": res.placed and not res.collisions}
         self.attempt_rows.append(row)
+        self._count_attempt(track, moved=bool(res.steps))
         if res.steps:
             self.sequence += 1
         if res.placed:
@@ -569,8 +597,7 @@ class Runner:
         }
 
     def _retry_left(self) -> bool:
-        limit = self.rc.max_attempts_per_object
-        return any(t.target and not (t.placed or t.gone) and t.attempts < limit for t in self.tracks)
+        return any(self._has_attempts_left(t) for t in self.tracks)
 
     def run(self, place_next: Callable[[], bool] = lambda: False) -> None:
         """The loop; ``place_next()`` puts the next batch of objects on the table once no target
@@ -579,7 +606,7 @@ class Runner:
         self.capture()
         self.perceive_all()
         n_table = self.config.objects.n_objects
-        max_attempts = rc.max_attempts or rc.max_attempts_per_object * max(n_table, len(self.tracks), 1)
+        max_attempts = rc.max_attempts or rc.max_attempts_per_object_in_all * max(n_table, len(self.tracks), 1)
         max_frames = rc.max_frames or 2 * max_attempts + 2
         while len(self.attempt_rows) < max_attempts and self.n_frames < max_frames:
             cands = self.candidates()
@@ -598,13 +625,14 @@ class Runner:
             if not ready:  # targets seen but not registered: look again (new sensor noise)
                 for t in cands:
                     t.attempts += 1
+                    self._count_attempt(t, moved=False)
                     self.rec.event("pick", "not_registered", track=t.id, attempt=t.attempts,
                                    reason=self.perceived[t.history[-1]].reason)
                 self.capture()
                 self.perceive_all()
                 continue
             track = ready[0]
-            self.attempted.add(track.object_id)
+            self.attempted.add((track.object_id, self.sequence))
             res = self.attempt(track)
             self.rec.write_summary(self.summary("running"))
             if res.steps:

@@ -29,6 +29,8 @@ class PerceivedObject:
     timings_ms: dict = field(default_factory=dict)
     reason: str = ""
     stage_info: dict = field(default_factory=dict)  # stage -> {"timings_ms": {sub-stage: ms}, "gpu_peak_mb": {...}}
+    points: np.ndarray | None = field(default=None, repr=False)  # (N, 3) observed world points of its mask
+    fragment_of: int | None = None  # index (in its frame's objects) of the object it is a piece of
 
     @property
     def gpu_peak_mb(self) -> float:
@@ -38,7 +40,7 @@ class PerceivedObject:
 
     @property
     def ok(self) -> bool:
-        return self.registered is not None and self.registered.success
+        return self.registered is not None and self.registered.success and self.fragment_of is None
 
 
 @dataclass
@@ -80,7 +82,66 @@ def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np
     objects = [perceive_detection(frame, d, config, seed=seed, table_plane=seg.table_plane,
                                   segmentation_ms=seg_ms - load_ms, segmentation_info=seg_info)
                for d in seg.detections]
+    mark_fragments(objects, config.registration.fragment_distance, config.registration.fragment_fraction)
     return PerceptionResult(objects, seg.message, seg_ms)
+
+
+def mark_fragments(objects: list[PerceivedObject], distance: float, fraction: float) -> list[int]:
+    """Mark the objects that are pieces of another: a mask that segmentation cut off a larger
+    object (a box's face seen on both sides of a drill standing in front of it) has its observed
+    points on that object's registered mesh. An object is a fragment of a larger one (more mask
+    pixels, registered, the same colour where segmentation names one) when at least ``fraction`` of
+    its points lie within ``distance`` (m) of that object's surface: it gets ``fragment_of`` and a reason, and is no longer ``ok`` (no twin
+    body, no target). Only the surface counts, not the inside: a neighbour that a bloated completion
+    swallows is not a piece of it. Returns the indices marked; ``fraction`` 0 turns it off."""
+    if fraction <= 0:
+        return []
+    hosts = [j for j, o in enumerate(objects) if o.ok]
+    marked = []
+    pixels = [int(o.detection.mask.sum()) for o in objects]
+    for i, o in sorted(enumerate(objects), key=lambda io: pixels[io[0]]):
+        pts = o.points
+        if pts is None or not len(pts):
+            continue
+        best, best_frac = None, fraction
+        for j in hosts:
+            host = objects[j]
+            if j == i or j in marked or pixels[j] <= pixels[i] or not _same_colour(o, host):
+                continue
+            lo, hi = host.registered.mesh.bounds
+            near_box = np.all((pts >= lo - distance) & (pts <= hi + distance), axis=1)
+            if near_box.mean() < best_frac:  # cheap bound: points away from its box are away from it
+                continue
+            frac = float((_surface_distance(host.registered.mesh, pts) <= distance).mean())
+            if frac >= best_frac:
+                best, best_frac = j, frac
+        if best is not None:
+            o.fragment_of = best
+            o.reason = (f"{best_frac:.0%} of its points lie within {1000 * distance:.0f} mm of that object's mesh")
+            marked.append(i)
+    for i in marked:  # a piece of a piece (smallest first) is a piece of what that is a piece of
+        o = objects[i]
+        while objects[o.fragment_of].fragment_of is not None:
+            o.fragment_of = objects[o.fragment_of].fragment_of
+        o.reason = f"a fragment of the frame's object {o.fragment_of}: {o.reason}"
+    return sorted(marked)
+
+
+def _same_colour(a: PerceivedObject, b: PerceivedObject) -> bool:
+    """Whether two detections may be one object by colour: the same colour name where segmentation
+    measured one for both (a box's face cut in two is one colour; a ball in a hammer's bloated
+    completion is not), else True."""
+    ca, cb = a.detection.attributes.get("colour"), b.detection.attributes.get("colour")
+    return ca is None or cb is None or ca == cb
+
+
+def _surface_distance(mesh, points: np.ndarray) -> np.ndarray:
+    """Unsigned distance (m) of ``points`` (N, 3) to the triangle mesh's surface."""
+    import open3d as o3d  # heavy: imported when a frame has candidates to test
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(float)
 
 
 def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int = 0, table_plane=None,
@@ -115,6 +176,7 @@ def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int 
         # candidates against the free space the camera saw around the object too
         depth = np.where(detection.mask, refined, frame.depth).astype(np.float32)
         points, _ = Frame(frame.rgb, refined, frame.K, frame.T_world_camera).points_world(detection.mask)
+        out.points = points
         obs = Observation(points=points, T_world_camera=frame.T_world_camera, K=frame.K, mask=detection.mask,
                           depth=depth, table_height=config.world.table_height, table_plane=table_plane, rgb=frame.rgb)
         gname, gparams = _backend(config.generation)

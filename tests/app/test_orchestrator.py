@@ -124,7 +124,7 @@ def _run_two_attempts_each(tmp_path, n_objects: int) -> tuple[SessionReader, dic
     """``twinpick run`` on built-in shapes, two attempts per object; (the record, its summary)."""
     out = tmp_path / "s"
     assert main(["run", "--n-objects", str(n_objects), "--seed", "2", "--out", str(out), "--quiet",
-                 "--set", "run.max_attempts_per_object=2"]) == 0
+                 "--set", "run.max_attempts_per_object=2", "--set", "run.max_dry_attempts=2"]) == 0
     rec = SessionReader(out)
     return rec, rec.summary()
 
@@ -155,6 +155,30 @@ def test_objects_that_never_register_are_tracked_by_their_masks_and_skipped(tmp_
     rec, s = _run_two_attempts_each(tmp_path, 2)
     assert rec.meta["status"] == "complete" and s["successes"] == 0
     assert len(s["tracks"]) == 2 and {t["attempts"] for t in s["tracks"]} == {2}
+
+
+def test_an_object_that_fails_before_moving_is_tried_again_once_the_scene_changed(tmp_path, monkeypatch):
+    """One attempt per object (run.max_attempts_per_object=1), and the first object tried fails
+    before the robot moves (as when its neighbour hides every grasp) while the other is on the
+    table: it is not skipped but tried again after the other was placed, and placed."""
+    import app.orchestrator as orchestrator
+    from app.pick import AttemptResult
+    real, tried = orchestrator.attempt, []
+
+    def hidden_while_both_on_table(world, twin, target, **kw):
+        tried.append(target)
+        if len(tried) == 1:
+            return AttemptResult(reason="no grasp candidates on the mesh (made so by the test)")
+        return real(world, twin, target, **kw)
+    monkeypatch.setattr(orchestrator, "attempt", hidden_while_both_on_table)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "2", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "run.max_attempts_per_object=1"]) == 0
+    s = SessionReader(out).summary()
+    first = next(t for t in s["tracks"] if tried[0] in t["objects"])
+    assert s["attempts"] == 3 and first["attempts"] == 2 and first["placed"], (s["failures"], s["tracks"])
+    assert s["successes"] == 2 == len(s["objects_in_bin"])
+    assert [f["reason"] for f in s["failures"]] == ["no grasp candidates on the mesh (made so by the test)"]
 
 
 def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):

@@ -111,3 +111,37 @@ def test_a_generation_that_does_not_register_falls_back_on_its_runner_up(scene, 
         fb = p.stage_info["registration_fallback"]
         assert fb["from"] == "completion/wrong" and fb["to"] == p.generated.method != "completion/wrong"
         assert "fitness" in fb["reason"] or "moved" in fb["reason"]
+
+
+def _perceived(points, pixels, mesh=None):
+    """A PerceivedObject with ``pixels`` mask pixels, observed ``points`` and, given a mesh, registered."""
+    from app.perceive import PerceivedObject
+    from perception.types import Detection, RegisteredMesh
+    mask = np.zeros(100 * 100, bool)
+    mask[:pixels] = True
+    reg = None if mesh is None else RegisteredMesh(mesh, 1.0, np.eye(4), 1.0, 0.001)
+    return PerceivedObject(Detection("red object", 0.9, np.array([0, 0, 100, 100]), mask.reshape(100, 100)),
+                           registered=reg, points=np.asarray(points, float))
+
+
+def test_a_piece_segmentation_cut_off_an_object_is_marked_a_fragment_of_it():
+    """A sliver of a box's face (its points on the box's mesh) is a fragment of the box: not ok, no
+    target; a neighbour 3 cm away and one that the box's mesh swallows (inside, off its surface)
+    are not; nor is anything with the check off."""
+    import trimesh
+    from app.perceive import mark_fragments
+    rng = np.random.default_rng(0)
+    box = trimesh.creation.box([0.07, 0.16, 0.21])
+    face = np.column_stack([np.full(200, 0.035), rng.uniform(-0.08, 0.08, 200), rng.uniform(-0.1, 0.1, 200)])
+    sliver = face[:40] + rng.normal(0, 0.002, (40, 3))
+    near = face[:40] + [0.03, 0, 0]  # a thin object standing 3 cm in front of the face
+    inside = rng.uniform(-0.02, 0.02, (40, 3))
+    objs = [_perceived(sliver, 300), _perceived(face, 5000, box), _perceived(near, 400, box.copy().apply_translation([0.04, 0, 0])),
+            _perceived(inside, 200)]
+    objs[2].registered.mesh = trimesh.creation.box([0.01, 0.16, 0.21]).apply_translation([0.07, 0, 0])
+    assert mark_fragments(objs, 0.01, 0.8) == [0]
+    assert objs[0].fragment_of == 1 and not objs[0].ok and "fragment of the frame's object 1" in objs[0].reason
+    assert objs[1].ok and objs[2].ok and objs[3].fragment_of is None
+    for o in objs:
+        o.fragment_of = None
+    assert mark_fragments(objs, 0.01, 0.0) == []
