@@ -193,6 +193,7 @@ class Runner:
         self.sequence = 0
         self.frame = None
         self.attempted: set[tuple[str, int]] = set()  # (object id, scene) attempted: each once per scene
+        self.perceived_in: dict[str, tuple[str, int]] = {}  # object id -> (its frame, its perception seed)
         self.in_bin: set[str] = set()  # twin bodies the robot placed in the bin, where it let them go
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
@@ -286,6 +287,7 @@ class Runner:
         tracks = self._match(ids, targets)
         for oid in ids:
             p = self.perceived[oid]
+            self.perceived_in[oid] = (self.fid, seed)
             track = tracks[oid]
             record_perceived(self.rec, oid, self.fid, p, track=track,
                              target=track is not None and self.tracks[track].target,
@@ -294,6 +296,30 @@ class Runner:
             self.rec.event("perception", "object", object=oid, frame=self.fid, ok=p.ok, reason=p.reason,
                            label=p.detection.label, track=tracks[oid])
         self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids})
+
+    def _renew(self, track: Track) -> None:
+        """Give the track's perception, attempted before in an earlier scene, a new object id for
+        its next attempt, so that each object folder records one attempt: its perception.json is
+        written again under the new id (its frame and seed as they were, ``renewed_from`` the old
+        id, ``body_from`` the folder holding the twin body it keeps)."""
+        old = track.object_id
+        new = object_id(self.n_objects)
+        self.n_objects += 1
+        p = self.perceived[new] = self.perceived[old]
+        body, bounds = self.bodies.pop(old)
+        self.twin.remove_body(old)
+        self.twin.add_body(new, body)
+        self.bodies[new] = (body, bounds)
+        self.body_from[new] = self.body_from.get(old, old)
+        self.frame_cost_ms[new] = {"perception": 0.0, "twin": 0.0}  # counted with its first attempt
+        self.reference[1][new] = self.reference[1].get(old, p.detection.mask)
+        fid, seed = self.perceived_in[new] = self.perceived_in[old]
+        track.object_id = new
+        track.history.append(new)
+        record_perceived(self.rec, new, fid, p, track=track.id, target=track.target, body_from=self.body_from[new],
+                         seed=seed, fragment_of=None, renewed_from=old)
+        self.rec.event("perception", "object", object=new, frame=fid, ok=p.ok, reason=p.reason,
+                       label=p.detection.label, track=track.id, renewed_from=old)
 
     def _position(self, oid: str) -> np.ndarray:
         p = self.perceived[oid]
@@ -632,6 +658,8 @@ class Runner:
                 self.perceive_all()
                 continue
             track = ready[0]
+            if any(oid == track.object_id for oid, _ in self.attempted):
+                self._renew(track)
             self.attempted.add((track.object_id, self.sequence))
             res = self.attempt(track)
             self.rec.write_summary(self.summary("running"))

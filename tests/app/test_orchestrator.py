@@ -174,11 +174,18 @@ def test_an_object_that_fails_before_moving_is_tried_again_once_the_scene_change
     out = tmp_path / "s"
     assert main(["run", "--n-objects", "2", "--seed", "0", "--out", str(out), "--quiet",
                  "--set", "run.max_attempts_per_object=1"]) == 0
-    s = SessionReader(out).summary()
+    rec = SessionReader(out)
+    s = rec.summary()
     first = next(t for t in s["tracks"] if tried[0] in t["objects"])
     assert s["attempts"] == 3 and first["attempts"] == 2 and first["placed"], (s["failures"], s["tracks"])
     assert s["successes"] == 2 == len(s["objects_in_bin"])
     assert [f["reason"] for f in s["failures"]] == ["no grasp candidates on the mesh (made so by the test)"]
+    # each object folder records one attempt: the same perception, tried again, got a new id
+    assert len([o for o in rec.object_ids() if rec.object_json(o, "outcome.json")]) == 3
+    again = rec.object_json(tried[-1], "perception.json")
+    assert tried[-1] != tried[0] and again["renewed_from"] == tried[0] and again["body_from"] == tried[0]
+    assert again["frame"] == rec.object_json(tried[0], "perception.json")["frame"]
+    assert not rec.object_json(tried[0], "outcome.json")["placed"]
 
 
 def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):
