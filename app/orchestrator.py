@@ -66,7 +66,7 @@ from typing import Callable
 
 import numpy as np
 
-from app.perceive import PerceivedObject, perceive, record_perceived, workspace_bounds
+from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
 from app.stats import describe
@@ -112,6 +112,7 @@ class RunConfig:
     change_min_pixels: int = field(default=150, metadata=spec("px", 1, None, "a connected change this large (outside the placed object) means the scene changed: perceive again"))
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
+    fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
 
 
@@ -541,13 +542,14 @@ class Runner:
                 "q_start": res.q_start, "gripper_start": res.gripper_start, "gripper_command": res.gripper_command,
                 "steps": steps_to_record(res.steps, res.outcomes), "planned": res.planned,
                 "motion_s": res.motion_s})
-        rec.write_object_json(oid, "outcome.json", {
+        self.last_outcome = (oid, {
             "picked": res.picked, "placed": res.placed, "reason": res.reason, "track": track.id,
             "attempt": track.attempts, "sequence": seq if res.steps else None, "collisions": res.collisions,
             "notes": res.notes, "motion_s": res.motion_s, "timings_ms": res.timings_ms,
             "bin_change_px": res.bin_change_px,
             "truth": {"object": truth_name, "distance_m": truth_dist, "in_bin": truth_placed,
                       "new_in_bin": new_in_bin, "agree": res.placed == truth_placed}})
+        rec.write_object_json(oid, "outcome.json", self.last_outcome[1])
         rec.event("pick", "outcome", object=oid, track=track.id, picked=res.picked, placed=res.placed,
                   reason=res.reason, truth_in_bin=truth_placed)
 
@@ -592,7 +594,47 @@ class Runner:
             self.progress(f"frame {self.fid}: the scene changed beyond the placed object "
                           f"({change.largest_blob} px): perceiving again")
             self._to_bin(track.object_id, res)
+        placed_oid = track.object_id
+        known = {t.id: t.gone for t in self.tracks}
         self.perceive_all()
+        if res.placed:
+            self._check_placement(track, placed_oid, known)
+
+    def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
+        """After a claimed placement and a new perception: an object that appeared on the table
+        where none was (a new track, while no known one went missing: not a neighbour pushed away)
+        with the placed object's colour and size (sorted extents within ``run.fell_out_tolerance``)
+        is the placed object, fallen out of the bin or let go before it. The claim is revised (the
+        attempt row, outcome.json with ``revised``, an event); the twin's bin body goes; the
+        object is tried again as the new track."""
+        if any(t.gone and not known[t.id] for t in self.tracks if t.id in known and t.id != track.id):
+            return
+        placed = self.perceived[oid]
+        size = np.sort(placed.registered.mesh.extents)
+        for t in self.tracks:
+            if t.id in known or t.object_id is None:
+                continue
+            p = self.perceived[t.object_id]
+            other = np.sort(p.registered.mesh.extents)
+            if not same_colour(p, placed) or np.any(np.abs(other - size) > self.rc.fell_out_tolerance * size):
+                continue
+            xy = np.round(np.asarray(t.xy, float), 3).tolist()
+            reason = f"not in the bin: seen on the table at {xy} after the release (as {t.object_id}, object {t.id})"
+            row = self.attempt_rows[-1]
+            row.update(placed=False, success=False, reason=reason, agree=not row["truth_placed"])
+            last_oid, outcome = self.last_outcome
+            if last_oid == oid:
+                outcome.update(placed=False, reason=reason, revised={"placed": True, "by_frame": self.fid})
+                outcome["truth"]["agree"] = not outcome["truth"]["in_bin"]
+                self.rec.write_object_json(oid, "outcome.json", outcome)
+            self.rec.event("pick", "revised", object=oid, track=track.id, placed=False, reason=reason,
+                           frame=self.fid, seen_as=t.object_id)
+            self.progress(f"{oid}: {reason}")
+            if oid in self.in_bin:
+                self.in_bin.discard(oid)
+                self.twin.remove_body(oid)
+            track.placed, track.gone = False, True
+            return
 
     # ---- the summary
     def summary(self, status: str) -> dict:

@@ -106,7 +106,7 @@ def mark_fragments(objects: list[PerceivedObject], distance: float, fraction: fl
         best, best_frac = None, fraction
         for j in hosts:
             host = objects[j]
-            if j == i or j in marked or pixels[j] <= pixels[i] or not _same_colour(o, host):
+            if j == i or j in marked or pixels[j] <= pixels[i] or not same_colour(o, host):
                 continue
             lo, hi = host.registered.mesh.bounds
             near_box = np.all((pts >= lo - distance) & (pts <= hi + distance), axis=1)
@@ -127,7 +127,7 @@ def mark_fragments(objects: list[PerceivedObject], distance: float, fraction: fl
     return sorted(marked)
 
 
-def _same_colour(a: PerceivedObject, b: PerceivedObject) -> bool:
+def same_colour(a: PerceivedObject, b: PerceivedObject) -> bool:
     """Whether two detections may be one object by colour: the same colour name where segmentation
     measured one for both (a box's face cut in two is one colour; a ball in a hammer's bloated
     completion is not), else True."""

@@ -188,6 +188,38 @@ def test_an_object_that_fails_before_moving_is_tried_again_once_the_scene_change
     assert not rec.object_json(tried[0], "outcome.json")["placed"]
 
 
+def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, monkeypatch):
+    """The first placement ends with the object back on the table (moved there here, as when it
+    bounces out of the bin): the next perception sees an object of its colour and size where none
+    was, so the claim is revised (not placed: no disagreement with the truth) and it is tried again."""
+    import app.orchestrator as orchestrator
+    real, moved = orchestrator.attempt, []
+
+    def bounced_out(world, twin, target, **kw):
+        res = real(world, twin, target, **kw)
+        if res.placed and not moved:
+            name = next(iter(world.objects))
+            body = world.objects[name].body
+            pos, orn = world.client.getBasePositionAndOrientation(body)
+            start = np.asarray(world.objects[name].poses["000"]["position"][:2])
+            spot = max(([0.33, -0.15], [0.50, 0.08]), key=lambda xy: np.linalg.norm(start - xy))  # away from it
+            world.client.resetBasePositionAndOrientation(body, [*spot, pos[2] - 0.05], orn)
+            for _ in range(240):
+                world.client.stepSimulation()
+            moved.append(name)
+        return res
+    monkeypatch.setattr(orchestrator, "attempt", bounced_out)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert moved and s["attempts"] == 2 and s["claimed_placed"] == 1 == s["truth_successes"], s["failures"]
+    assert s["disagreements"] == [] and len(s["objects_in_bin"]) == 1
+    first = rec.object_json(s["failures"][0]["object"], "outcome.json")
+    assert not first["placed"] and first["revised"]["placed"] and "seen on the table" in first["reason"]
+    assert any(e["event"] == "revised" for e in rec.events())
+
+
 def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):
     """No grasp valid at first, each refused only by the target's convex parts while its mesh is
     clear (made so here): the runner decomposes the body again, finer, in place of the old one
