@@ -565,8 +565,9 @@ class Runner:
         return change.largest_blob
 
     def _to_bin(self, oid: str, res: AttemptResult) -> None:
-        """A placed object's twin body stays, where the robot let it go in the bin: an obstacle for
-        the next transfers and descents (the camera does not perceive the bin)."""
+        """A placed object's twin body stays in the bin, where the robot let it go lowered straight
+        down onto the bin or the bodies in it (:meth:`robot.twin.Twin.drop`): an obstacle for the
+        next transfers and descents (the camera does not perceive the bin)."""
         if oid not in self.twin:
             return
         if res.T_world_released is None:
@@ -574,8 +575,12 @@ class Runner:
             self.rec.event("twin", "removed", object=oid, frame=self.fid)
             return
         self.twin.set_body_pose(oid, res.T_world_released)
+        # let go above what it was lowered onto (the descent ends where the walls stop the hand, or
+        # where what lies in the bin stops it), it fell: straight down onto the bin or its bodies
+        fell = self.twin.drop(oid, onto=self.in_bin)
         self.in_bin.add(oid)
-        self.rec.event("twin", "in_bin", object=oid, frame=self.fid, pose=pose_dict(res.T_world_released))
+        self.rec.event("twin", "in_bin", object=oid, frame=self.fid, pose=pose_dict(self.twin.body_pose(oid)),
+                       released=pose_dict(res.T_world_released), fell_m=fell)
 
     def observe(self, track: Track, res: AttemptResult) -> None:
         """After the robot moved (the new frame is taken): perceive again unless only the placed

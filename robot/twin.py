@@ -40,7 +40,7 @@ from __future__ import annotations
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import fcl
 import numpy as np
@@ -168,6 +168,44 @@ class Twin(Simulation):
         """Teleport a body's base-link frame to ``T_world_body`` (4, 4) and stop it."""
         self._place(name, T_world_body)
         self._notify("moved", name)
+
+    def drop(self, name: str, *, onto: Iterable[str] = (), max_drop: float = 1.0, step: float = 0.02,
+             tolerance: float = 0.002) -> float:
+        """Lower a body straight down until it meets the table, the bin or a body in ``onto`` (its
+        convex parts against theirs, no margin), leaving it within ``tolerance`` above that; returns
+        how far it went (m; 0 when it touches already). Where an object let go in mid-air came to
+        rest, as far as the twin can tell without its tumbling."""
+        support = CollisionScene.from_static_scene(self.scene)
+        for other in onto:
+            if other != name:
+                support.add_mesh(other, self.collision_mesh(other), self.body_pose(other))
+        others = [obj for _, _, obj in support.bodies()]
+        parts = self.fcl_objects()[name]
+        T0 = self.body_pose(name)
+        request = fcl.CollisionRequest()
+
+        def hits(dz: float) -> bool:
+            t = fcl.Transform(T0[:3, :3], T0[:3, 3] - [0.0, 0.0, dz])
+            for part in parts:
+                part.setTransform(t)
+            return any(fcl.collide(p, o, request, fcl.CollisionResult()) for p in parts for o in others)
+
+        lo, hi = 0.0, None  # free at lo, in contact at hi
+        if hits(0.0):
+            hi = 0.0
+        while hi is None and lo < max_drop:
+            z = min(lo + step, max_drop)
+            if hits(z):
+                hi = z
+            else:
+                lo = z
+        while hi is not None and hi - lo > tolerance:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if hits(mid) else (mid, hi)
+        T = T0.copy()
+        T[2, 3] -= lo
+        self.set_body_pose(name, T)
+        return lo
 
     def collision_parts(self, name: str) -> list[trimesh.Trimesh]:
         """The body's convex collision parts, body frame, metres (as loaded into PyBullet)."""

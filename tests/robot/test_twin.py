@@ -76,6 +76,37 @@ def test_a_body_sits_on_the_table_without_a_gap(clean, bodies):
     assert abs(gap) < 3e-4  # Bullet's collision margin is the twin's 0.1 mm, not its default 1 mm
 
 
+def _lowest_z(twin, name):
+    return float(min((p.copy().apply_transform(twin.body_pose(name)).vertices[:, 2].min()
+                      for p in twin.collision_parts(name))))
+
+
+def test_drop_lowers_a_body_onto_the_bin_floor_or_onto_a_body_below_it(clean, bodies):
+    """A body let go 20 cm above the bin's floor comes to rest on it (within the tolerance, not in
+    it); one let go above another body in the bin rests on that one; ``onto`` names the bodies
+    that hold it up, and one touching already does not move."""
+    twin = clean
+    sc = twin.scene
+    floor = (sc.T_world_bin @ np.array([0, 0, 0, 1.0]))[2]
+    twin.add_body("box", bodies["box"])
+    twin.add_body("ell", bodies["ell"])
+    T = np.eye(4)
+    T[:3, 3] = sc.T_world_bin[:3, 3] + [0, 0, 0.3]
+    twin.set_body_pose("box", T)
+    fell = twin.drop("box")
+    assert 0 <= _lowest_z(twin, "box") - floor <= 0.0021 and fell > 0.1
+    assert twin.drop("box") == 0.0
+    T2 = T.copy()
+    T2[:3, 3] += [0.0, 0.0, 0.25]
+    twin.set_body_pose("ell", T2)
+    twin.drop("ell", onto=["box"])
+    top = max((p.copy().apply_transform(twin.body_pose("box")).vertices[:, 2].max() for p in twin.collision_parts("box")))
+    assert 0 <= _lowest_z(twin, "ell") - top <= 0.0021
+    twin.set_body_pose("ell", T2)
+    twin.drop("ell")  # the box not named: the ell falls through it to the floor
+    assert 0 <= _lowest_z(twin, "ell") - floor <= 0.0021
+
+
 def test_saved_restores_poses_arm_and_bodies_after_a_push(clean, bodies):
     twin = clean
     twin.add_body("box", bodies["box"])
