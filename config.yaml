@@ -137,6 +137,7 @@ generation:
     symmetry_yaw_range: 60.0      # deg, vertical mirror planes are searched with normals within this of the viewing direction
     symmetry_yaw_step: 15.0       # deg, yaw step of that search
     footprint_pad: 0.006          # m, the carved volume extends at most this beyond the observed and mirrored points
+    hidden_reach: 0.03            # m, the carved volume reaches at most this far (horizontally) from the observed and mirrored points: what hides the rest of the object from the view (a neighbour, the bin's wall) leaves it unknown, not unbounded
     smoothing_iterations: 3       # Taubin smoothing passes on the carved mesh
     max_score_points: 1000        # observed points used for scoring and the symmetry search (a seeded subset)
     max_fit_points: 400           # observed points a primitive is fitted to (a seeded subset)

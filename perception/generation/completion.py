@@ -85,6 +85,8 @@ class CompletionConfig:
     symmetry_yaw_step: float = field(default=15.0, metadata=_spec("deg", 1.0, 90.0, "yaw step of that search"))
     footprint_pad: float = field(default=0.006, metadata=_spec(
         "m", 0.0, 0.1, "the carved volume extends at most this beyond the observed and mirrored points"))
+    hidden_reach: float = field(default=0.03, metadata=_spec(
+        "m", 0.0, 1.0, "the carved volume reaches at most this far (horizontally) from the observed and mirrored points: what hides the rest of the object from the view (a neighbour, the bin's wall) leaves it unknown, not unbounded"))
     smoothing_iterations: int = field(default=3, metadata=_spec("", 0, 100, "Taubin smoothing passes on the carved mesh"))
     max_score_points: int = field(default=1000, metadata=_spec("", 50, 100000, "observed points used for scoring and the symmetry search (a seeded subset)"))
     max_fit_points: int = field(default=400, metadata=_spec("", 20, 100000, "observed points a primitive is fitted to (a seeded subset)"))
@@ -365,6 +367,19 @@ def _best_offset(view: _View, pts: np.ndarray, n: np.ndarray, margin: float, coa
     return float((ds[a] + ds[b]) / 2), float(v[j])
 
 
+def _footprint(points: np.ndarray, lo: np.ndarray, n: np.ndarray, vox: float, reach: float) -> np.ndarray:
+    """(n[0], n[1]) bool: grid columns within ``reach`` (m, horizontally) of a column holding one
+    of ``points`` (support frame)."""
+    ij = np.clip(np.floor((points[:, :2] - lo[:2]) / vox + 0.5).astype(int), 0, n[:2] - 1)
+    cols = np.zeros((n[0], n[1]), bool)
+    cols[ij[:, 0], ij[:, 1]] = True
+    r = int(np.ceil(reach / vox))
+    if r <= 0:
+        return cols
+    dist = ndimage.distance_transform_edt(~cols)
+    return dist <= reach / vox
+
+
 def carve(view: _View, cfg: CompletionConfig) -> tuple[trimesh.Trimesh | None, dict]:
     """Symmetric carving (see the module docstring): (closed mesh in the support frame or None,
     the symmetry planes found)."""
@@ -389,6 +404,7 @@ def carve(view: _View, cfg: CompletionConfig) -> tuple[trimesh.Trimesh | None, d
         F[live] = np.minimum(F[live], view.field(grid[live], M))
     F = np.maximum(F, -vox).reshape(n).astype(np.float32)
     F[[0, -1]] = F[:, [0, -1]] = F[:, :, [0, -1]] = -vox
+    F[~_footprint(extent, lo, n, vox, cfg.hidden_reach)] = -vox
     inside = F > 0
     labels, count = ndimage.label(inside, structure=np.ones((3, 3, 3)))
     if count == 0:

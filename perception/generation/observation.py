@@ -6,8 +6,9 @@ The free-space field
 :class:`FreeSpace` turns the view into a signed field over 3-D points (metres): negative where the
 camera saw empty space, positive where the object may be. A point is projected into the image:
 
-- inside the silhouette (the mask) it is *free* in front of the observed surface (its camera depth
-  is smaller than the observed depth at its pixel) and *possibly occupied* behind it; the value is
+- inside the silhouette (the mask, grown by the tolerance) it is *free* in front of the observed
+  surface (its camera depth is smaller than the observed depth at its pixel, or, in the tolerance
+  band, at the nearest mask pixel's) and *possibly occupied* behind it; the value is
   ``min(z_point - z_observed, d_silhouette)``;
 - outside the silhouette, where the camera saw something farther away (the table, the background)
   or saw nothing, it is free, by its distance to the silhouette; where something nearer hides it
@@ -188,7 +189,12 @@ class FreeSpace:
         in_mask = self.mask[v, u]
         d_obj = self.surface_depth[v, u]
         d_raw = self.raw_depth[v, u]
-        val = np.where(in_mask, np.minimum(zk - d_obj, sil), sil)
+        # inside the mask, and in the band the tolerance grows it by (the object's surface depth
+        # carried out from its nearest reading): free in front of the surface. Without the depth
+        # there, a band pixel was possibly occupied at every depth: a 1 cm lid over the far rim
+        # of an object seen obliquely (the band's rays rise toward the camera above its top)
+        near = in_mask | (sil > 0)
+        val = np.where(near, np.minimum(zk - d_obj, sil), sil)
         hidden = ~in_mask & (d_raw > 0) & (d_raw < zk - self.occlusion_margin)
         val = np.where(hidden, np.maximum(val, zk - d_raw), val)
         out[ok] = val

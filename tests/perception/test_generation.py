@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import cv2
@@ -164,3 +165,36 @@ def test_dev_set_banana_is_carved(ycb_dir):
     assert out.method == "completion/carve"
     m = surface_metrics(out.mesh, true)
     assert m["f_5mm"] >= 60.0 and m["chamfer_mm"] <= 5.0, m
+
+
+def test_carving_keeps_the_top_at_the_observed_surface(scenes):
+    """A lying can seen obliquely: the rays just outside its far outline rise toward the camera
+    above its top; the silhouette's tolerance band there is free in front of the surface, so the
+    carving's top is the observed top (it was a lid a centimetre above it)."""
+    obs, true = scenes["lying_can"]
+    out = GENERATORS["completion"](obs, CompletionConfig(candidates=("carve",)))
+    assert abs(out.mesh.bounds[1, 2] - true.bounds[1, 2]) <= 0.003, (out.mesh.bounds[1, 2], true.bounds[1, 2])
+
+
+def test_what_hides_the_object_does_not_grow_the_carving_beyond_hidden_reach(scenes):
+    """Something near the camera seen beyond the box's image (nearer readings outside its mask on
+    the far side, as an occluder leaves) makes the space behind it unknown: without a bound the
+    carving fills it; with ``hidden_reach`` it keeps within reach of the observed points."""
+    from perception.generation.completion import _footprint
+    obs, true = scenes["box"]
+    m8 = obs.mask.astype(np.uint8)
+    rows = np.nonzero(obs.mask)[0]
+    far = cv2.dilate(m8, np.ones((3, 3), np.uint8), iterations=15).astype(bool) & ~obs.mask
+    far[(rows.min() + rows.max()) // 2:] = False  # the far half of the image around it
+    depth = obs.depth.copy()
+    depth[far] = 0.3  # nearer than anything on the table: everything behind it is hidden
+    hidden = Observation(points=obs.points, T_world_camera=obs.T_world_camera, K=obs.K, mask=obs.mask, depth=depth,
+                         table_height=obs.table_height)
+    cfg = CompletionConfig(candidates=("carve",))
+    over = {r: np.abs(GENERATORS["completion"](hidden, dataclasses.replace(cfg, hidden_reach=r)).mesh.bounds
+                      - true.bounds)[:, :2].max() for r in (0.03, 1.0)}
+    bound = 0.03 + cfg.footprint_pad + cfg.voxel_size
+    assert over[0.03] <= bound < over[1.0], over
+    # the bound itself: grid columns within the reach of a column holding a point
+    cols = _footprint(np.array([[0.0, 0.0, 0.0]]), np.array([-0.1, -0.1, 0.0]), np.array([51, 51, 5]), 0.004, 0.02)
+    assert cols.sum() == (np.hypot(*np.mgrid[-25:26, -25:26]) <= 5).sum() and cols[25, 25]
