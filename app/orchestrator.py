@@ -22,8 +22,10 @@
 4. **observe**: a new frame after anything moved (the change in the bin's visible part is recorded
    with the outcome). After a claimed placement, when nothing else in
    the workspace changed (:func:`perception.change.changed_region`, the placed object's mask
-   ignored), the twin just loses that body; otherwise (a miss, a drop, a nudged neighbour)
-   everything is perceived again. A new perception matches objects to the earlier ones by
+   ignored), the twin keeps that body in the bin (where it was let go, dropped straight down onto
+   what lies there); otherwise (a miss, a drop, a nudged neighbour) everything is perceived again,
+   and a claimed placement whose object shows up on the table again is revised
+   (:meth:`Runner._check_placement`). A new perception matches objects to the earlier ones by
    position (``run.match_distance``), so attempts count per physical object.
 5. Repeat until no target is left to try, or ``run.max_attempts`` / ``run.max_frames``.
 

@@ -448,9 +448,9 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     q_above = arm.q()
     z_low = _lowest_point(validator, q_above, attach)
     floor = (twin.scene.T_world_bin @ np.array([0.0, 0.0, 0.0, 1.0]))[2]
-    # what the twin has in the bin lies where it was let go, not where it settled: the descent
-    # plans past it and stops where the object (or the hand) touches down, as a force sensor tells
-    # (keeping the hand clear of those bodies too stopped descents early again, on stale beliefs)
+    # what the twin has in the bin is a belief (where it was let go, dropped straight down), not
+    # where it settled: the descent plans past it and stops where the object (or the hand) touches
+    # down, as a force sensor tells (keeping the hand clear of those bodies stopped descents early)
     in_bin = tuple(n for n in twin.names if n != target and twin.scene.inside_bin(twin.body_pose(n)[:3, 3]))
     down = descent_into_bin(planner, validator, twin, q_above, target=target, attach=attach, drive=state.drive,
                             depth=z_low - floor - run_config.release_height, ignore=in_bin)
