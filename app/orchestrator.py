@@ -9,7 +9,8 @@
 2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
    attempts that moved the robot, not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
-   above this one's top less 1 cm); the most free-standing first (largest horizontal gap to its
+   above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); the
+   most free-standing first (largest horizontal gap to its
    nearest neighbour). A failed object waits while others are tried. An attempt that fails before
    the robot moves (no grasp clears the neighbours, none reachable, no plan) says as much about
    the scene as about the object: it counts against ``run.max_dry_attempts`` only while the scene
@@ -119,6 +120,15 @@ class RunConfig:
 
 
 # --------------------------------------------------------------------------- helpers
+def lying_in_bin(objects: list[PerceivedObject], scene) -> set[int]:
+    """Indices of the registered objects whose mesh centre lies in the calibrated bin (its inner
+    volume to 5 cm over the rim, :meth:`robot.scene.StaticScene.inside_bin`): placed already (the
+    camera sees one sticking out of it); obstacles, not targets — picking one would only move it
+    within the bin."""
+    return {i for i, p in enumerate(objects)
+            if p.ok and scene.inside_bin(np.asarray(p.registered.mesh.bounds, float).mean(axis=0))}
+
+
 def robot_info(world: World) -> dict:
     """session.json's "robot" entry."""
     spec_ = world.arm.spec
@@ -254,6 +264,10 @@ class Runner:
                 msg = f"prompt selection failed ({e}); every object is a target"
             self.rec.event("segmentation", "prompt", frame=self.fid, prompt=self.prompt, message=msg,
                            targets=len(targets))
+        in_bin = lying_in_bin(result.objects, self.twin.scene)
+        if in_bin & targets:
+            self.rec.event("segmentation", "in_bin", frame=self.fid, objects=len(in_bin & targets))
+        targets -= in_bin
         self.progress(f"frame {self.fid}: {len(result.objects)} objects perceived in {perception_ms:.0f} ms "
                       f"({result.message})")
         self._stage("perception", perception_ms)

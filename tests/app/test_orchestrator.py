@@ -297,3 +297,25 @@ def test_the_truth_judge_takes_the_object_the_gripper_closed_on():
     assert judge.held(res) == "YcbChipsCan"
     res.outcomes[0] = StepOutcome("close", "gripper", True, 0.1, False, "", {"holding_body": None})
     assert judge.held(res) is None  # a miss
+
+
+def test_an_object_seen_in_the_bin_is_no_target():
+    """An object the camera sees sticking out of the bin (its mesh centre in the calibrated bin)
+    was placed already: not a target; one on the table, or one that failed perception, is."""
+    import trimesh
+
+    from app.config import Config
+    from app.orchestrator import lying_in_bin
+    from app.perceive import PerceivedObject
+    from perception.types import Detection, RegisteredMesh
+    from robot.scene import build_static_scene
+    scene = build_static_scene(Config().world)
+
+    def at(xyz, ok=True):
+        mesh = trimesh.creation.box([0.05, 0.05, 0.1]).apply_translation(xyz)
+        reg = RegisteredMesh(mesh, 1.0, np.eye(4), 1.0 if ok else 0.1, 0.001, success=ok)
+        return PerceivedObject(Detection("red object", 0.9, np.zeros(4, int), np.ones((4, 4), bool)), registered=reg)
+    bin_centre = scene.T_world_bin[:3, 3]
+    objs = [at(bin_centre + [0.1, 0.05, 0.08]), at([0.45, -0.05, scene.table_height + 0.05]),
+            at(bin_centre + [0.0, 0.0, 0.08], ok=False), at(bin_centre + [0.0, 0.0, 0.5])]
+    assert lying_in_bin(objs, scene) == {0}
