@@ -10,8 +10,7 @@
    attempts that moved the robot, not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
    above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); the
-   most free-standing first (largest horizontal gap to its
-   nearest neighbour). A failed object waits while others are tried. An attempt that fails before
+   most free-standing first (largest horizontal gap to its nearest neighbour). A failed object waits while others are tried. An attempt that fails before
    the robot moves (no grasp clears the neighbours, none reachable, no plan) says as much about
    the scene as about the object: it counts against ``run.max_dry_attempts`` only while the scene
    stays as it is, and the object is tried again once the robot has changed the scene (any attempt
