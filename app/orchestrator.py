@@ -10,11 +10,12 @@
    attempts that moved the robot, not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
    above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); the
-   most free-standing first (largest horizontal gap to its nearest neighbour). A failed object waits while others are tried. An attempt that fails before
-   the robot moves (no grasp clears the neighbours, none reachable, no plan) says as much about
-   the scene as about the object: it counts against ``run.max_dry_attempts`` only while the scene
-   stays as it is, and the object is tried again once the robot has changed the scene (any attempt
-   that moved it), on its current perception or a new one. When every remaining target has been
+   most free-standing first (largest horizontal gap to its nearest neighbour). A failed object
+   waits while others are tried. An attempt that fails before the robot moves (no grasp clears
+   the neighbours, none reachable, no plan) says as much about the scene as about the object: it
+   counts against ``run.max_dry_attempts`` only while the scene stays as it is, and the object is
+   tried again once the robot has changed the scene (any attempt that moved it), on its current
+   perception or a new one. When every remaining target has been
    tried in the current scene, the runner looks again (a new frame, perceived anew: new object
    ids, so each object folder records one attempt) and retries.
 3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
@@ -206,6 +207,7 @@ class Runner:
         self.frame = None
         self.attempted: set[tuple[str, int]] = set()  # (object id, scene) attempted: each once per scene
         self.perceived_in: dict[str, tuple[str, int]] = {}  # object id -> (its frame, its perception seed)
+        self.last_outcome: tuple[str, dict] | None = None  # the last attempt's (object id, outcome.json)
         self.in_bin: set[str] = set()  # twin bodies the robot placed in the bin, where it let them go
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
@@ -642,7 +644,7 @@ class Runner:
             reason = f"not in the bin: seen on the table at {xy} after the release (as {t.object_id}, object {t.id})"
             row = self.attempt_rows[-1]
             row.update(placed=False, success=False, reason=reason, agree=not row["truth_placed"])
-            last_oid, outcome = self.last_outcome
+            last_oid, outcome = self.last_outcome or (None, None)
             if last_oid == oid:
                 outcome.update(placed=False, reason=reason, revised={"placed": True, "by_frame": self.fid})
                 outcome["truth"]["agree"] = not outcome["truth"]["in_bin"]

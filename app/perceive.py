@@ -12,6 +12,7 @@ import numpy as np
 from perception.depth import DEPTH
 from perception.frame import Frame
 from perception.generation import GENERATORS, Observation
+from perception.generation.completion import surface_distance
 from perception.registration import REGISTRATION
 from perception.segmentation import SEGMENTERS
 from perception.types import Detection, GeneratedMesh, RegisteredMesh
@@ -112,7 +113,7 @@ def mark_fragments(objects: list[PerceivedObject], distance: float, fraction: fl
             near_box = np.all((pts >= lo - distance) & (pts <= hi + distance), axis=1)
             if near_box.mean() < best_frac:  # cheap bound: points away from its box are away from it
                 continue
-            frac = float((_surface_distance(host.registered.mesh, pts) <= distance).mean())
+            frac = float((surface_distance(host.registered.mesh, pts) <= distance).mean())
             if frac >= best_frac:
                 best, best_frac = j, frac
         if best is not None:
@@ -133,15 +134,6 @@ def same_colour(a: PerceivedObject, b: PerceivedObject) -> bool:
     completion is not), else True."""
     ca, cb = a.detection.attributes.get("colour"), b.detection.attributes.get("colour")
     return ca is None or cb is None or ca == cb
-
-
-def _surface_distance(mesh, points: np.ndarray) -> np.ndarray:
-    """Unsigned distance (m) of ``points`` (N, 3) to the triangle mesh's surface."""
-    import open3d as o3d  # heavy: imported when a frame has candidates to test
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy().astype(float)
 
 
 def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int = 0, table_plane=None,

@@ -22,8 +22,8 @@ Order of an attempt (:func:`attempt`):
    point ``place_clearance`` above the rim), planned with the object attached; the gripper's
    state observed again on arrival (a drop during transfer); **lower_into_bin** — straight down
    until the carried mesh is ``release_height`` above the bin's floor or a state would meet the
-   walls, planned past what the twin has in the bin (where it was let go, not where it settled)
-   and executed as a guarded move that stops where the object or the hand touches down
+   walls, planned past what the twin has in the bin (a belief: where it was let go, dropped
+   straight down, not where it settled) and executed as a guarded move that stops where the object or the hand touches down
    (``execution.touchdown_force``): the object is put down, not dropped; **open** (release);
    **rise** — straight back up and ``release_rise`` more, clear of what lies in the bin; **home** —
    planned back with nothing attached.

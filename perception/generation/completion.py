@@ -373,11 +373,7 @@ def _footprint(points: np.ndarray, lo: np.ndarray, n: np.ndarray, vox: float, re
     ij = np.clip(np.floor((points[:, :2] - lo[:2]) / vox + 0.5).astype(int), 0, n[:2] - 1)
     cols = np.zeros((n[0], n[1]), bool)
     cols[ij[:, 0], ij[:, 1]] = True
-    r = int(np.ceil(reach / vox))
-    if r <= 0:
-        return cols
-    dist = ndimage.distance_transform_edt(~cols)
-    return dist <= reach / vox
+    return ndimage.distance_transform_edt(~cols) <= reach / vox
 
 
 def carve(view: _View, cfg: CompletionConfig) -> tuple[trimesh.Trimesh | None, dict]:
