@@ -384,6 +384,10 @@ run:
   path_blend_rad: 0.01            # rad, corners of the validated approach and lift paths are blended by at most this (0: rest at every state)
   carry_margin: 0.02              # m, clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)
   place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
+  place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)
+  place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
+  place_corner_weight: 0.1        # heightmap: m of rest height that one metre of footprint distance from the nearest walls (along x plus along y) costs
+  place_cell: 0.01                # m, heightmap: cell size of the bin's height map
   max_extra_lift: 0.15            # m, when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer
   release_height: 0.015           # m, the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)
   release_rise: 0.08              # m, after the release the hand rises straight up this far before it turns home

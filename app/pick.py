@@ -18,8 +18,10 @@ Order of an attempt (:func:`attempt`):
    close or the lift is a **miss** / **drop**: open, back along the approach, home.
 5. **transfer** — the target's twin mesh attached to the hand where the grasp holds it, a place
    configuration over the bin (:func:`place_configuration`: the hand's orientation at the grasp
-   turned about the vertical so the carried footprint fits the bin best, the carried mesh's lowest
-   point ``place_clearance`` above the rim), planned with the object attached; the gripper's
+   turned about the vertical, over the spot of the bin where the object would rest deepest, then
+   nearest a corner, as the twin's height map of the bin tells (:mod:`app.place`); the carried
+   mesh's lowest point ``place_clearance`` above the rim, or above what it would rest on), planned
+   with the object attached; the gripper's
    state observed again on arrival (a drop during transfer); **lower_into_bin** — straight down
    until the carried mesh is ``release_height`` above the bin's floor or a state would meet the
    walls, planned past what the twin has in the bin (a belief: where it was let go, dropped
@@ -46,6 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
+from app.place import bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, gripper_state, path_trajectory
 from robot.motion import plan_motion
@@ -205,52 +208,30 @@ PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
 
 
 def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin, *, T_world_tcp_grasp,
-                        mesh_world, target: str, q_seed: np.ndarray, drive: float, run_config,
+                        target: str, q_seed: np.ndarray, drive: float, run_config,
                         margin: float | None = None) -> tuple[np.ndarray | None, str]:
     """An IK'd, collision-free configuration holding the carried mesh over the bin.
 
-    Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical; the
-    carried footprint centred on the bin, or pushed toward its sides and corners as far as it fits
-    (where the middle is taken by what was placed before); its lowest point ``place_clearance``
-    above the rim, or up to 25 cm higher (over what sticks out of the bin). They are ranked by how
-    far the footprint would overhang the inner walls, then by height, offset from the middle and
-    the turn, and IK'd and checked
-    (with the object attached, against the twin: the bin, and the bodies placed in it) cheapest
-    first. Returns (q or None, reason).
+    Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical, over the
+    bin where ``run.place_planner`` puts it: ``heightmap`` (:func:`heightmap_candidates`) where the
+    object comes to rest deepest in the twin's height map of the bin, then nearest a corner;
+    ``centre`` (:func:`centred_candidates`) the middle first, then the sides and corners. The
+    footprint keeps ``place_wall_gap`` inside the walls. They are IK'd and checked (with the object
+    attached, against the twin: the bin, and the bodies placed in it) cheapest first, in batches.
+    Returns (q or None, reason).
     """
-    scene = twin.scene
-    T_bin = scene.T_world_bin
-    inner = scene.bin_inner_extents
-    rim_z = (T_bin @ np.array([0, 0, inner[2], 1.0]))[2]
-    pts_tcp = transform_points(invert(T_world_tcp_grasp), np.asarray(mesh_world.vertices))
     yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
-    cands, costs = [], []
-    for yaw in yaws:
-        R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp_grasp[:3, :3]
-        p = pts_tcp @ R.T  # carried points about the TCP, world-oriented
-        local = p[:, :2] @ T_bin[:2, :2]  # in the bin's axes
-        lo, hi = local.min(0), local.max(0)
-        overhang = np.maximum(hi - lo - inner[:2], 0.0).sum()
-        slack = np.maximum(inner[:2] - (hi - lo), 0.0) / 2  # how far the footprint may move off the middle
-        for ox in (0.0, -1.0, 1.0):
-            for oy in (0.0, -1.0, 1.0):
-                offset = np.array([ox, oy]) * slack
-                centre_local = (lo + hi) / 2 - offset
-                xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
-                for h in PLACE_HEIGHTS:
-                    T = np.eye(4)
-                    T[:3, :3] = R
-                    T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance + h - p[:, 2].min()]
-                    cands.append(T)
-                    costs.append(overhang * 10 + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
-    order = np.argsort(costs, kind="stable")
+    if run_config.place_planner == "heightmap":
+        cands = heightmap_candidates(twin, validator, T_world_tcp_grasp, target, drive, yaws, run_config)
+    else:
+        cands = centred_candidates(twin, T_world_tcp_grasp, target, yaws, run_config)
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
     cfg = validator.config
     scene = planner.scene(twin, exclude=(target,), margin=margin)  # built once for every batch
     n_ik = 0
-    for k in range(0, len(order), PLACE_BATCH):
-        targets = np.array([cands[i] for i in order[k:k + PLACE_BATCH]])
+    for k in range(0, len(cands), PLACE_BATCH):
+        targets = np.array(cands[k:k + PLACE_BATCH])
         seeds = np.repeat(np.asarray(q_seed, float)[None], len(targets), 0)
         Q, pe, re = validator.ik.solve(targets, seeds, cfg.ik_iterations)
         ok = (pe <= cfg.ik_position_tolerance) & (re <= np.deg2rad(cfg.ik_rotation_tolerance_deg))
@@ -264,6 +245,60 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     if not n_ik:
         return None, f"no IK solution over the bin for any of {len(cands)} hand poses"
     return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached"
+
+
+
+def _carried_points(twin, target: str) -> np.ndarray:
+    """The target body's convex parts' vertices in the world (what the checks carry, not its mesh)."""
+    return transform_points(twin.body_pose(target), np.asarray(twin.collision_mesh(target).vertices))
+
+
+def centred_candidates(twin, T_world_tcp_grasp, target: str, yaws, run_config) -> list[np.ndarray]:
+    """``place_planner: centre``: the carried footprint centred on the bin, or pushed toward its
+    sides and corners as far as it fits keeping ``place_wall_gap`` to the walls; its lowest point
+    ``place_clearance`` above the rim or up to 25 cm higher. Ranked by how far the footprint
+    overhangs the inner walls, then by height, offset from the middle and the turn."""
+    scene = twin.scene
+    T_bin = scene.T_world_bin
+    inner = scene.bin_inner_extents
+    rim_z = (T_bin @ np.array([0, 0, inner[2], 1.0]))[2]
+    pts_tcp = transform_points(invert(T_world_tcp_grasp), _carried_points(twin, target))
+    gap = run_config.place_wall_gap
+    cands, costs = [], []
+    for yaw in yaws:
+        R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp_grasp[:3, :3]
+        p = pts_tcp @ R.T  # carried points about the TCP, world-oriented
+        local = p[:, :2] @ T_bin[:2, :2]  # in the bin's axes
+        lo, hi = local.min(0), local.max(0)
+        overhang = np.maximum(hi - lo - inner[:2], 0.0).sum()
+        # how far the footprint may move off the middle, keeping ``gap`` to the walls: a footprint
+        # against a wall could not be lowered in past the rim (the descent keeps a margin to it)
+        slack = np.maximum(inner[:2] - (hi - lo) - 2 * gap, 0.0) / 2
+        for ox in (0.0, -1.0, 1.0):
+            for oy in (0.0, -1.0, 1.0):
+                offset = np.array([ox, oy]) * slack
+                centre_local = (lo + hi) / 2 - offset
+                xy = T_bin[:2, 3] - T_bin[:2, :2] @ centre_local
+                for h in PLACE_HEIGHTS:
+                    T = np.eye(4)
+                    T[:3, :3] = R
+                    T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance + h - p[:, 2].min()]
+                    cands.append(T)
+                    costs.append(overhang * 10 + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
+    return [cands[k] for k in np.argsort(costs, kind="stable")]
+
+
+def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, target: str, drive: float, yaws,
+                         run_config) -> list[np.ndarray]:
+    """``place_planner: heightmap``: deepest first, then into the corners, over the twin's height map
+    of the bin (:mod:`app.place`), the hand's fingers and palm counted with the carried object."""
+    meshes = [twin.collision_mesh(n).copy().apply_transform(twin.body_pose(n)) for n in twin.names if n != target]
+    bmap = bin_map(twin.scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap)
+    hand = surface_points(validator.gripper.mesh(drive=drive), minimum=2000)
+    carried = surface_points(twin.collision_mesh(target).copy().apply_transform(twin.body_pose(target)))
+    poses, _, _ = place_poses(twin.scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
+                              clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight)
+    return poses
 
 
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
@@ -398,7 +433,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         why = ""
         for margin in dict.fromkeys((run_config.carry_margin, planner.config.collision_margin)):
             q_place, why = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
-                                               mesh_world=mesh_world, target=target, q_seed=q_from,
+                                               target=target, q_seed=q_from,
                                                drive=state.drive, run_config=run_config, margin=margin)
             if q_place is None:
                 continue

@@ -178,7 +178,7 @@ def test_an_object_that_fails_before_moving_is_tried_again_once_the_scene_change
     s = rec.summary()
     first = next(t for t in s["tracks"] if tried[0] in t["objects"])
     assert s["attempts"] == 3 and first["attempts"] == 2 and first["placed"], (s["failures"], s["tracks"])
-    assert s["successes"] == 2 == len(s["objects_in_bin"])
+    assert s["successes"] == 2 == len(s["objects_in_bin"]), (s["failures"], s["disagreements"])
     assert [f["reason"] for f in s["failures"]] == ["no grasp candidates on the mesh (made so by the test)"]
     # each object folder records one attempt: the same perception, tried again, got a new id
     assert len([o for o in rec.object_ids() if rec.object_json(o, "outcome.json")]) == 3

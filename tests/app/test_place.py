@@ -1,0 +1,125 @@
+"""app/place.py: the bin's height maps and the deepest-bottom-left ranking of hand poses."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from app.place import bin_map, place_poses, surface_points
+from robot.scene import build_static_scene
+
+YAWS = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+BOX = (0.072, 0.164, 0.213)  # the dev set's cracker box, standing
+
+
+@pytest.fixture
+def scene(config):
+    return build_static_scene(config.world)
+
+
+def _held_box(scene, extents=BOX, depth=0.03):
+    """A box standing on the table and the hand holding it from above, ``depth`` below its top."""
+    box = trimesh.creation.box(extents)
+    box.apply_translation([0.4, 0.0, scene.table_height + extents[2] / 2])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the approach (TCP z) pointing down
+    T[:3, 3] = [0.4, 0.0, scene.table_height + extents[2] - depth]
+    return box, T
+
+
+def _to_bin(scene, T_world):
+    return (np.linalg.inv(scene.T_world_bin) @ T_world)[:3]
+
+
+def _footprint(scene, pose, T_grasp, box):
+    """The carried box's corners in the bin frame with the hand at ``pose``."""
+    v = (pose @ np.linalg.inv(T_grasp) @ np.c_[box.vertices, np.ones(8)].T).T[:, :3]
+    return (np.linalg.inv(scene.T_world_bin) @ np.c_[v, np.ones(8)].T).T[:, :3]
+
+
+def test_the_map_has_the_floor_the_walls_at_the_rim_and_what_lies_in_the_bin(scene):
+    lying = trimesh.creation.box([0.1, 0.1, 0.05])
+    lying.apply_transform(scene.T_world_bin)
+    lying.apply_translation([0.0, 0.0, 0.025])  # on the floor, in the middle
+    m = bin_map(scene, [lying], cell=0.01, gap=0.02)
+    rim = scene.bin_inner_extents[2]
+    i0, j0 = np.round(-m.origin / m.cell).astype(int)  # the cell at the bin's centre
+    assert m.hand[i0, j0] == pytest.approx(0.05, abs=1e-6)
+    assert m.hand[i0 + 10, j0 + 8] == pytest.approx(0.0)  # bare floor
+    i_wall = i0 + int(round((scene.bin_inner_extents[0] / 2 + 0.005) / m.cell))
+    assert m.hand[i_wall, j0] == pytest.approx(rim)
+    assert m.hand[0, 0] < 0  # the table around the bin, below the bin's floor
+    # the object may not go against the walls or outside
+    assert np.isinf(m.obj[i_wall, j0]) and np.isinf(m.obj[i0 + 19, j0])
+    assert m.obj[i0 + 17, j0] == pytest.approx(0.0)
+
+
+def test_an_empty_bin_takes_a_standing_box_in_a_corner_square_to_the_walls(scene):
+    box, T = _held_box(scene)
+    hand = np.zeros((0, 3))
+    poses, costs, info = place_poses(scene, bin_map(scene, [], gap=0.02), T, surface_points(box), hand,
+                                     yaws=YAWS, clearance=0.03)
+    assert poses and costs == sorted(costs)
+    assert info["centre_z"] == pytest.approx(BOX[2] / 2, abs=0.003)
+    fp = _footprint(scene, poses[0], T, box)
+    half = scene.bin_inner_extents[:2] / 2 - 0.02
+    ext = fp.max(0) - fp.min(0)
+    assert ext[0] * ext[1] == pytest.approx(BOX[0] * BOX[1], rel=0.02)  # not turned 45 deg
+    assert np.all(fp[:, :2].min(0) >= -half - 0.006) and np.all(fp[:, :2].max(0) <= half + 0.006)
+    gaps = np.minimum(fp[:, :2].min(0) + half, half - fp[:, :2].max(0))
+    assert np.all(gaps < 0.011)  # against the two walls of a corner (within a cell)
+    # released with its lowest point the clearance above the rim
+    assert fp[:, 2].min() == pytest.approx(scene.bin_inner_extents[2] + 0.03, abs=1e-6)
+
+
+def test_a_taken_corner_is_left_for_the_free_ones(scene):
+    box, T = _held_box(scene)
+    empty = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
+                        clearance=0.03)[0]
+    corner = np.sign(_to_bin(scene, empty[0])[:2, 3])
+    half = scene.bin_inner_extents[:2] / 2
+    tall = trimesh.creation.box([0.12, 0.12, 0.2])
+    tall.apply_transform(scene.T_world_bin)
+    tall.apply_translation([*(corner * (half - 0.06)), 0.1])  # standing in that corner
+    poses, _, info = place_poses(scene, bin_map(scene, [tall]), T, surface_points(box), np.zeros((0, 3)),
+                                 yaws=YAWS, clearance=0.03)
+    fp = _footprint(scene, poses[0], T, box)
+    lo, hi = fp[:, :2].min(0), fp[:, :2].max(0)
+    t_lo, t_hi = corner * (half - 0.06) - 0.06, corner * (half - 0.06) + 0.06
+    assert not np.all((lo < t_hi) & (hi > t_lo)), "the box was put onto the standing one"
+    assert info["centre_z"] == pytest.approx(BOX[2] / 2, abs=0.003)
+
+
+def test_a_full_floor_stacks_on_the_lowest_and_the_release_clears_it(scene):
+    box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.02)
+    layer = trimesh.creation.box([*scene.bin_inner_extents[:2], 0.08])  # the floor covered 8 cm high
+    layer.apply_transform(scene.T_world_bin)
+    layer.apply_translation([0.0, 0.0, 0.04])
+    high = trimesh.creation.box([0.08, 0.08, 0.1])  # a block sticking out of the layer
+    high.apply_transform(scene.T_world_bin)
+    high.apply_translation([0.0, 0.0, 0.13])
+    poses, _, info = place_poses(scene, bin_map(scene, [layer, high]), T, surface_points(box), np.zeros((0, 3)),
+                                 yaws=YAWS, clearance=0.03)
+    assert info["centre_z"] == pytest.approx(0.08 + 0.03, abs=0.003)
+    fp = _footprint(scene, poses[0], T, box)
+    assert fp[:, 2].min() == pytest.approx(scene.bin_inner_extents[2] + 0.03, abs=1e-6)
+    poses, _, info = place_poses(scene, bin_map(scene, [layer.copy().apply_translation([0, 0, 0.1])]), T,
+                                 surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
+    fp = _footprint(scene, poses[0], T, box)
+    assert fp[:, 2].min() == pytest.approx(0.18 + 0.03, abs=0.002)  # over the layer sticking out 6 cm
+
+
+def test_the_fingers_touch_down_first_where_they_reach_below_the_object(scene):
+    box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.05)
+    fingers = np.array([[0.0, y, z] for y in (-0.04, 0.04) for z in (0.0, 0.055)])  # TCP frame, z: down
+    poses, _, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), fingers, yaws=YAWS,
+                                 clearance=0.03)
+    # the fingertips are 0.055 below the TCP, the box's bottom 0.01: the box stops 4.5 cm up
+    assert info["centre_z"] == pytest.approx(0.045 + 0.03, abs=0.003)
+
+
+def test_an_object_wider_than_the_bin_has_no_pose(scene):
+    box, T = _held_box(scene, (0.5, 0.5, 0.05))
+    poses, _, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
+                                 clearance=0.03)
+    assert poses == [] and info["fits"] == 0
