@@ -387,6 +387,7 @@ run:
   place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)
   place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
   place_corner_weight: 0.1        # heightmap: m of rest height that one metre of footprint distance from the nearest walls (along x plus along y) costs
+  place_from_back: true           # heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner
   place_cell: 0.01                # m, heightmap: cell size of the bin's height map
   max_extra_lift: 0.15            # m, when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer
   release_height: 0.015           # m, the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)

@@ -109,6 +109,7 @@ class RunConfig:
     place_wall_gap: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)"))
     place_planner: Literal["heightmap", "centre"] = field(default="heightmap", metadata=spec(doc="where a carried object goes in the bin: heightmap: deepest first, then into a corner, over the twin's height map of the bin (app.place); centre: the middle first, then the sides and corners, over the rim"))
     place_corner_weight: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "heightmap: m of rest height one metre of footprint distance from the nearest walls (along x plus along y) costs"))
+    place_from_back: bool = field(default=True, metadata=spec(doc="heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner"))
     place_cell: float = field(default=0.01, metadata=spec("m", 0.002, 0.05, "heightmap: cell size of the bin's height map"))
     max_extra_lift: float = field(default=0.15, metadata=spec("m", 0.0, 0.5, "when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer"))
     release_height: float = field(default=0.015, metadata=spec("m", 0.0, 0.5, "the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)"))

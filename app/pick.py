@@ -292,12 +292,24 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
                          run_config) -> list[np.ndarray]:
     """``place_planner: heightmap``: deepest first, then into the corners, over the twin's height map
     of the bin (:mod:`app.place`), the hand's fingers and palm counted with the carried object."""
-    meshes = [twin.collision_mesh(n).copy().apply_transform(twin.body_pose(n)) for n in twin.names if n != target]
-    bmap = bin_map(twin.scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap)
+    scene = twin.scene
+    reach = 0.12  # m around the bin's inner area: where the hand may come down over the walls
+    centre, half = scene.T_world_bin[:2, 3], scene.bin_inner_extents[:2] / 2 + reach
+    radius = float(np.linalg.norm(half))  # the map's area, turned with the bin, lies in this circle
+    meshes = []
+    for n in twin.names:
+        if n == target:
+            continue
+        mesh = twin.collision_mesh(n).copy().apply_transform(twin.body_pose(n))
+        lo, hi = mesh.bounds[:, :2]
+        if np.linalg.norm(np.clip(centre, lo, hi) - centre) <= radius:  # only what stands near the bin
+            meshes.append(mesh)
+    bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap, reach=reach)
     hand = surface_points(validator.gripper.mesh(drive=drive), minimum=2000)
     carried = surface_points(twin.collision_mesh(target).copy().apply_transform(twin.body_pose(target)))
-    poses, _, _ = place_poses(twin.scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
-                              clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight)
+    poses, _, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
+                              clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight,
+                              robot_xy=twin.arm.T_world_base[:2, 3] if run_config.place_from_back else None)
     return poses
 
 
@@ -432,9 +444,11 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         # neighbour, the arm), the planning margin
         why = ""
         for margin in dict.fromkeys((run_config.carry_margin, planner.config.collision_margin)):
+            t = time.perf_counter()
             q_place, why = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
                                                target=target, q_seed=q_from,
                                                drive=state.drive, run_config=run_config, margin=margin)
+            timings["planning"] += 1000 * (time.perf_counter() - t)  # choosing where to place is planning
             if q_place is None:
                 continue
             traj = plan(q_from, q_place, exclude=(target,), drive=state.drive, attach=attach, margin=margin,
@@ -487,19 +501,30 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     # where it settled: the descent plans past it and stops where the object (or the hand) touches
     # down, as a force sensor tells (keeping the hand clear of those bodies stopped descents early)
     in_bin = tuple(n for n in twin.names if n != target and twin.scene.inside_bin(twin.body_pose(n)[:3, 3]))
+    t = time.perf_counter()
     down = descent_into_bin(planner, validator, twin, q_above, target=target, attach=attach, drive=state.drive,
                             depth=z_low - floor - run_config.release_height, ignore=in_bin)
+    timings["planning"] += 1000 * (time.perf_counter() - t)
     if down is not None:
         o = run(Step.arm("lower_into_bin", path_trajectory(spec, down, scale, blend), carrying=target,
                          until="touchdown"))
     out.T_world_released = validator.ik.tcp(arm.q()[None])[0] @ T_tcp_obj  # where the robot let it go
     run(Step.gripper("open"))
     out.placed = True  # released in the bin, holding it until then
+    t = time.perf_counter()
     rise = _straight_up(validator, arm.q(), run_config.release_rise + (0.0 if down is None else
                                                                         float(z_low - _lowest_point(validator, arm.q(), attach))))
+    timings["planning"] += 1000 * (time.perf_counter() - t)
     if rise is not None:  # up and away from what lies in the bin before turning home
         run(Step.arm("rise", path_trajectory(spec, rise, scale, blend)))
     after = gripper_state(world, execution_config)
+    if (after.holding_body is not None or after.holding) and rise is not None:
+        # came up with it: the opening was stopped (a neighbour in the bin against a finger); clear
+        # of them now, over the bin, the hand opens again
+        out.notes.append(f"still holding after the rise (the opening stopped at {after.fraction_closed:.2f} "
+                         f"closed): opened again")
+        run(Step.gripper("open"))
+        after = gripper_state(world, execution_config)
     if after.holding_body is not None or after.holding:  # wedged between the open fingers: came up with them
         out.placed = False
         out.reason = "the object stayed in the hand after the release"

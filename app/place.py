@@ -15,8 +15,10 @@ and the hand's lowest points per cell relative to the TCP (sampled surfaces) giv
 how high the TCP is when the first of them touches down, lowered straight: there the object would
 rest if let go (as far as a straight drop can tell; it may still tip). Poses are ranked by the
 height of the carried object's centre at rest, plus ``corner_weight`` times how far its footprint
-stays from the nearest wall along each axis (a corner costs nothing): deep first, and packed into
-the corners so that the middle stays free for what comes later. Each kept pose puts the TCP where
+stays from the nearest wall along each axis (a corner costs nothing), or along the bin's short axis
+from the long wall away from the robot: deep first, packed into the back corners and along the
+back wall, so that the middle and the front stay free for what comes later (a hammer lying along
+the bin) and the hand does not pass over what it placed. Each kept pose puts the TCP where
 the object's lowest point is ``clearance`` above the rim or above where it would rest, whichever is
 higher; the pick lowers it from there.
 """
@@ -111,12 +113,14 @@ def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float
 
 def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.ndarray, hand_tcp: np.ndarray, *,
                 yaws: np.ndarray, clearance: float, corner_weight: float = 0.1, per_yaw: int = 12,
-                spacing: float = 0.03) -> tuple[list[np.ndarray], list[float], dict]:
+                spacing: float = 0.03, robot_xy=None) -> tuple[list[np.ndarray], list[float], dict]:
     """Hand poses over the bin, cheapest first (module notes), and what they cost.
 
     ``T_world_tcp``: the hand at the grasp; ``carried_world`` (n, 3): points on the carried object
     (world, at the grasp); ``hand_tcp`` (m, 3): points on the hand (TCP frame). Each yaw keeps its
-    ``per_yaw`` cheapest TCP cells at least ``spacing`` apart. Returns (poses, costs, info) with
+    ``per_yaw`` cheapest TCP cells at least ``spacing`` apart. With ``robot_xy`` (the robot base's
+    world x, y) the corners counted are those of the long wall away from the robot: the bin fills
+    from its back, and the hand reaches later spots without passing over what it placed. Returns (poses, costs, info) with
     ``info``: the best predicted rest (``centre_z``, ``top_z``, bin frame) and the number of yaws
     whose footprint fits at all."""
     T_bin = scene.T_world_bin
@@ -125,6 +129,11 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     obj_tcp = (carried_world - T_world_tcp[:3, 3]) @ T_world_tcp[:3, :3]  # TCP frame
     centre_tcp = obj_tcp.mean(0)
     hand_tcp = hand_tcp[hand_tcp[:, 2] > -HAND_REACH] if len(hand_tcp) else hand_tcp  # z: the approach
+    back = None  # (axis, sign): the wall the corners are counted on along the bin's short axis
+    if robot_xy is not None:
+        short = int(np.argmin(scene.bin_inner_extents[:2]))
+        robot_bin = transform_points(np.linalg.inv(T_bin), np.array([[*robot_xy, T_bin[2, 3]]]))[0]
+        back = (short, -1.0 if robot_bin[short] > 0 else 1.0)
     cand, cost = [], []
     info = {"fits": 0, "centre_z": None, "top_z": None}
     for yaw in yaws:
@@ -145,8 +154,11 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         I, J = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
         X = bmap.origin[0] + bmap.cell * I
         Y = bmap.origin[1] + bmap.cell * J
-        wall_x = np.minimum(X + lo[0] + bmap.inner[0], bmap.inner[0] - X - hi[0])
-        wall_y = np.minimum(Y + lo[1] + bmap.inner[1], bmap.inner[1] - Y - hi[1])
+        walls = []
+        for k, P in enumerate((X, Y)):  # the footprint's distance from the wall at -inner and at +inner
+            near, far = P + lo[k] + bmap.inner[k], bmap.inner[k] - P - hi[k]
+            walls.append(np.minimum(near, far) if back is None or back[0] != k else (far if back[1] > 0 else near))
+        wall_x, wall_y = walls
         centre_z = rest + float((centre_tcp @ Rb.T)[2])
         area = float(np.prod(hi - lo))  # the footprint's box along the bin's axes: square to the walls
         c = centre_z + corner_weight * (np.maximum(wall_x, 0) + np.maximum(wall_y, 0)) + AREA_WEIGHT * area

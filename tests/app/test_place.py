@@ -123,3 +123,16 @@ def test_an_object_wider_than_the_bin_has_no_pose(scene):
     poses, _, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
                                  clearance=0.03)
     assert poses == [] and info["fits"] == 0
+
+
+def test_with_the_robot_given_the_bin_fills_from_its_back_wall(scene):
+    box, T = _held_box(scene)
+    half = scene.bin_inner_extents[:2] / 2 - 0.02
+    for side in (-1.0, 1.0):  # the robot in front of the bin's -y wall, then of its +y wall
+        robot = scene.T_world_bin[:2, 3] + [0.0, 0.5 * side]
+        poses, _, _ = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
+                                  clearance=0.03, robot_xy=robot)
+        fp = _footprint(scene, poses[0], T, box)
+        back = half[1] - fp[:, 1].max() if side < 0 else fp[:, 1].min() + half[1]
+        assert back < 0.011, side  # against the long wall away from the robot
+        assert min(fp[:, 0].min() + half[0], half[0] - fp[:, 0].max()) < 0.011  # and an end wall
