@@ -388,7 +388,8 @@ run:
   place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
   place_corner_weight: 0.1        # heightmap: m of rest height that one metre of footprint distance from the nearest walls (along x plus along y) costs
   place_from_back: true           # heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner
-  place_cell: 0.01                # m, heightmap: cell size of the bin's height map
+  topple_above: 0.03              # m, heightmap: an object that would stand more than this above the bin's rim is also offered pushed over after its release (put down standing, pushed at the fingers along the closing axis, it tips over and lies); 0: never
+  place_cell: 0.015               # m, heightmap: cell size of the bin's height map
   max_extra_lift: 0.15            # m, when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer
   release_height: 0.015           # m, the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)
   release_rise: 0.08              # m, after the release the hand rises straight up this far before it turns home

@@ -110,7 +110,8 @@ class RunConfig:
     place_planner: Literal["heightmap", "centre"] = field(default="heightmap", metadata=spec(doc="where a carried object goes in the bin: heightmap: deepest first, then into a corner, over the twin's height map of the bin (app.place); centre: the middle first, then the sides and corners, over the rim"))
     place_corner_weight: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "heightmap: m of rest height one metre of footprint distance from the nearest walls (along x plus along y) costs"))
     place_from_back: bool = field(default=True, metadata=spec(doc="heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner"))
-    place_cell: float = field(default=0.01, metadata=spec("m", 0.002, 0.05, "heightmap: cell size of the bin's height map"))
+    topple_above: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "heightmap: an object that would stand more than this above the bin's rim is also offered pushed over after its release (put down standing, pushed at the fingers along the closing axis, it tips over and lies); 0: never"))
+    place_cell: float = field(default=0.015, metadata=spec("m", 0.002, 0.05, "heightmap: cell size of the bin's height map"))
     max_extra_lift: float = field(default=0.15, metadata=spec("m", 0.0, 0.5, "when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer"))
     release_height: float = field(default=0.015, metadata=spec("m", 0.0, 0.5, "the hand lowers the object into the bin until its lowest point is this far above the floor (or the walls stop it)"))
     release_rise: float = field(default=0.08, metadata=spec("m", 0.0, 0.5, "after the release the hand rises straight up this far before it turns home"))
@@ -225,8 +226,10 @@ class Runner:
         self.judge = _TruthJudge(world)
         t = time.perf_counter()
         vcfg = config.grasping.validation
-        if not vcfg.physics_stop_after:  # a pick needs grasp_options valid grasps, not all of them
-            vcfg = dataclasses.replace(vcfg, physics_stop_after=self.rc.grasp_options)
+        # a pick tries grasp_options valid grasps at most: trials past that many held go unused
+        # (the first that hold, in score order, are the same ones)
+        stop = min(vcfg.physics_stop_after or self.rc.grasp_options, self.rc.grasp_options)
+        vcfg = dataclasses.replace(vcfg, physics_stop_after=stop)
         self.validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, vcfg,
                                         GripperModel.for_robot(twin.arm.spec.name), execution=config.execution)
         self.planner = MotionPlanner(twin, config.planning, config.collision)

@@ -27,6 +27,10 @@ Order of an attempt (:func:`attempt`):
    walls, planned past what the twin has in the bin (a belief: where it was let go, dropped
    straight down, not where it settled) and executed as a guarded move that stops where the object or the hand touches down
    (``execution.touchdown_force``): the object is put down, not dropped; **open** (release);
+   **push_over** — where the place pose stands a tall object up (more than ``run.topple_above``
+   over the rim) with room beside it, the open hand moves straight along its closing axis, the
+   trailing finger pushes the object's top and it tips over its bottom edge to lie there (the
+   twin's body is turned over that edge before it is dropped);
    **rise** — straight back up and ``release_rise`` more, clear of what lies in the bin; **home** —
    planned back with nothing attached.
 
@@ -48,7 +52,7 @@ from scipy.spatial.transform import Rotation
 
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
-from app.place import bin_map, place_poses, surface_points
+from app.place import PlacePose, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, gripper_state, path_trajectory
 from robot.motion import plan_motion
@@ -209,7 +213,7 @@ PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
 
 def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin, *, T_world_tcp_grasp,
                         target: str, q_seed: np.ndarray, drive: float, run_config,
-                        margin: float | None = None) -> tuple[np.ndarray | None, str]:
+                        margin: float | None = None) -> tuple[np.ndarray | None, str, PlacePose | None]:
     """An IK'd, collision-free configuration holding the carried mesh over the bin.
 
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical, over the
@@ -218,11 +222,11 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     ``centre`` (:func:`centred_candidates`) the middle first, then the sides and corners. The
     footprint keeps ``place_wall_gap`` inside the walls. They are IK'd and checked (with the object
     attached, against the twin: the bin, and the bodies placed in it) cheapest first, in batches.
-    Returns (q or None, reason).
+    Returns (q or None, reason, the place pose or None).
     """
     yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
     if run_config.place_planner == "heightmap":
-        cands = heightmap_candidates(twin, validator, T_world_tcp_grasp, target, drive, yaws, run_config)
+        cands = heightmap_candidates(twin, validator, T_world_tcp_grasp, target, yaws, run_config)
     else:
         cands = centred_candidates(twin, T_world_tcp_grasp, target, yaws, run_config)
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
@@ -231,7 +235,8 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     scene = planner.scene(twin, exclude=(target,), margin=margin)  # built once for every batch
     n_ik = 0
     for k in range(0, len(cands), PLACE_BATCH):
-        targets = np.array(cands[k:k + PLACE_BATCH])
+        batch = cands[k:k + PLACE_BATCH]
+        targets = np.array([c.T_world_tcp for c in batch])
         seeds = np.repeat(np.asarray(q_seed, float)[None], len(targets), 0)
         Q, pe, re = validator.ik.solve(targets, seeds, cfg.ik_iterations)
         ok = (pe <= cfg.ik_position_tolerance) & (re <= np.deg2rad(cfg.ik_rotation_tolerance_deg))
@@ -241,10 +246,11 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
             continue
         valid = planner.valid_in(scene, Q[idx], drive=drive, attach=attach)
         if valid.any():
-            return Q[idx[np.argmax(valid)]], ""
+            best = idx[np.argmax(valid)]
+            return Q[best], "", batch[best]
     if not n_ik:
-        return None, f"no IK solution over the bin for any of {len(cands)} hand poses"
-    return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached"
+        return None, f"no IK solution over the bin for any of {len(cands)} hand poses", None
+    return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached", None
 
 
 
@@ -253,7 +259,7 @@ def _carried_points(twin, target: str) -> np.ndarray:
     return transform_points(twin.body_pose(target), np.asarray(twin.collision_mesh(target).vertices))
 
 
-def centred_candidates(twin, T_world_tcp_grasp, target: str, yaws, run_config) -> list[np.ndarray]:
+def centred_candidates(twin, T_world_tcp_grasp, target: str, yaws, run_config) -> list[PlacePose]:
     """``place_planner: centre``: the carried footprint centred on the bin, or pushed toward its
     sides and corners as far as it fits keeping ``place_wall_gap`` to the walls; its lowest point
     ``place_clearance`` above the rim or up to 25 cm higher. Ranked by how far the footprint
@@ -285,11 +291,23 @@ def centred_candidates(twin, T_world_tcp_grasp, target: str, yaws, run_config) -
                     T[:3, 3] = [xy[0], xy[1], rim_z + run_config.place_clearance + h - p[:, 2].min()]
                     cands.append(T)
                     costs.append(overhang * 10 + h + 0.3 * float(np.linalg.norm(offset)) + abs(yaw) * 1e-3)
-    return [cands[k] for k in np.argsort(costs, kind="stable")]
+    return [PlacePose(cands[k], costs[k]) for k in np.argsort(costs, kind="stable")]
 
 
-def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, target: str, drive: float, yaws,
-                         run_config) -> list[np.ndarray]:
+_HAND_POINTS: dict[int, np.ndarray] = {}
+
+
+def _open_hand_points(gripper) -> np.ndarray:
+    """Points on the open hand (TCP frame), once per gripper model: the hand as it opens over the
+    bin, wider than holding (its fingers must clear the walls and the neighbours)."""
+    key = id(gripper)
+    if key not in _HAND_POINTS:
+        _HAND_POINTS[key] = surface_points(gripper.mesh(drive=gripper.open_drive), minimum=2000)
+    return _HAND_POINTS[key]
+
+
+def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, target: str, yaws,
+                         run_config) -> list[PlacePose]:
     """``place_planner: heightmap``: deepest first, then into the corners, over the twin's height map
     of the bin (:mod:`app.place`), the hand's fingers and palm counted with the carried object."""
     scene = twin.scene
@@ -305,11 +323,12 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
         if np.linalg.norm(np.clip(centre, lo, hi) - centre) <= radius:  # only what stands near the bin
             meshes.append(mesh)
     bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap, reach=reach)
-    hand = surface_points(validator.gripper.mesh(drive=drive), minimum=2000)
+    hand = _open_hand_points(validator.gripper)
     carried = surface_points(twin.collision_mesh(target).copy().apply_transform(twin.body_pose(target)))
-    poses, _, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
-                              clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight,
-                              robot_xy=twin.arm.T_world_base[:2, 3] if run_config.place_from_back else None)
+    poses, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
+                           clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight,
+                           robot_xy=twin.arm.T_world_base[:2, 3] if run_config.place_from_back else None,
+                           topple_above=run_config.topple_above if run_config.topple_above > 0 else None)
     return poses
 
 
@@ -439,15 +458,17 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     q_lift = arm.q()
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
 
+    chosen: list[PlacePose | None] = [None]  # the place pose of the transfer planned
+
     def plan_transfer(q_from: np.ndarray) -> tuple[Trajectory | None, str]:
         # the carry margin first; where the lifted object is closer than that to something (a tight
         # neighbour, the arm), the planning margin
         why = ""
         for margin in dict.fromkeys((run_config.carry_margin, planner.config.collision_margin)):
             t = time.perf_counter()
-            q_place, why = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
-                                               target=target, q_seed=q_from,
-                                               drive=state.drive, run_config=run_config, margin=margin)
+            q_place, why, pose = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
+                                                     target=target, q_seed=q_from, drive=state.drive,
+                                                     run_config=run_config, margin=margin)
             timings["planning"] += 1000 * (time.perf_counter() - t)  # choosing where to place is planning
             if q_place is None:
                 continue
@@ -456,6 +477,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             if traj is not None:
                 if margin != run_config.carry_margin:
                     out.notes.append(f"transfer planned with the {margin} m planning margin (not the carry margin)")
+                chosen[0] = pose
                 return traj, ""
             why = f"planning the transfer failed: {out.planned[-1]['reason']}"
         return None, why
@@ -508,9 +530,25 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if down is not None:
         o = run(Step.arm("lower_into_bin", path_trajectory(spec, down, scale, blend), carrying=target,
                          until="touchdown"))
-    out.T_world_released = validator.ik.tcp(arm.q()[None])[0] @ T_tcp_obj  # where the robot let it go
+    T_release = validator.ik.tcp(arm.q()[None])[0]
+    out.T_world_released = T_release @ T_tcp_obj  # where the robot let it go
     run(Step.gripper("open"))
     out.placed = True  # released in the bin, holding it until then
+    pose = chosen[0]
+    if pose is not None and pose.push is not None:
+        # a tall object stands where it was let go: pushed at the fingers, it tips over its edge
+        t = time.perf_counter()
+        path = _straight(validator, arm.q(), pose.push)
+        if path is not None and not planner.valid_with(twin, path[1:], exclude=(target, *in_bin),
+                                                      drive=float(gripper_state(world, execution_config).drive)).all():
+            path = None
+        timings["planning"] += 1000 * (time.perf_counter() - t)
+        if path is None:
+            out.notes.append("push over: no free straight path; left standing")
+        else:
+            run(Step.arm("push_over", path_trajectory(spec, path, scale, blend)))
+            out.T_world_released = pose.toppled(out.T_world_released, T_release)
+            out.notes.append(f"pushed over: {np.linalg.norm(pose.push):.3f} m")
     t = time.perf_counter()
     rise = _straight_up(validator, arm.q(), run_config.release_rise + (0.0 if down is None else
                                                                         float(z_low - _lowest_point(validator, arm.q(), attach))))
@@ -551,12 +589,19 @@ def physics_fallback(results) -> list:
 def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: float = 0.02) -> np.ndarray | None:
     """IK'd joint path (k, n) moving the TCP straight up by ``height`` (m; negative: down) from
     ``q``, or None where the IK fails or would jump (:meth:`robot.ik.BatchIK.track`)."""
-    if height == 0:
+    return _straight(validator, q, np.array([0.0, 0.0, height]), step)
+
+
+def _straight(validator: GraspValidator, q: np.ndarray, move: np.ndarray, step: float = 0.02) -> np.ndarray | None:
+    """IK'd joint path (k, n) moving the TCP straight by ``move`` (3,) (m, world, orientation
+    kept) from ``q``, or None where it is zero or the IK fails or would jump."""
+    move = np.asarray(move, float)
+    if not np.any(move):
         return None
     T0 = validator.ik.tcp(np.asarray(q, float)[None])[0]
-    n = max(1, int(np.ceil(abs(height) / step)))
+    n = max(1, int(np.ceil(np.linalg.norm(move) / step)))
     line = np.repeat(T0[None], n + 1, axis=0)
-    line[:, 2, 3] += height * np.arange(n + 1) / n
+    line[:, :3, 3] += np.outer(np.arange(n + 1) / n, move)
     cfg = validator.config
     (path,), _ = validator.ik.track([line], np.asarray(q, float)[None], max(4, cfg.ik_iterations // 4),
                                     cfg.ik_position_tolerance, np.deg2rad(cfg.ik_rotation_tolerance_deg),

@@ -21,6 +21,12 @@ back wall, so that the middle and the front stay free for what comes later (a ha
 the bin) and the hand does not pass over what it placed. Each kept pose puts the TCP where
 the object's lowest point is ``clearance`` above the rim or above where it would rest, whichever is
 higher; the pick lowers it from there.
+
+A tall object (standing more than ``topple_above`` over the rim) is also offered **pushed over**:
+put down standing, let go, and pushed at its top by the trailing finger as the open hand moves
+along its closing axis, it tips over its bottom edge. Its points turned +90 deg over that edge are
+scored as above where they would lie, and the hand's way must clear the map; a lying chips can
+or cracker box leaves the bin's volume to the next objects that a standing one fills above the rim.
 """
 from __future__ import annotations
 
@@ -37,6 +43,10 @@ SAMPLE_DENSITY = 40000.0
 #: m of rest height that one square metre of footprint box (along the bin's axes) costs: a box turned
 #: square to the walls (0.012 m^2 for the dev set's cracker box standing) before one turned 45 deg (0.028)
 AREA_WEIGHT = 1.0
+#: m, the TCP is tried this far outside the bin's inner area at most (what hangs from it must be inside)
+TCP_REACH = 0.05
+#: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
+NMS_POOL = 300
 #: the hand's surface is sampled up to this far behind the TCP (m; what can come down on something)
 HAND_REACH = 0.12
 
@@ -100,87 +110,196 @@ def _profile(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
     return np.c_[keys // k - k // 2, keys % k - k // 2], low
 
 
-def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float) -> np.ndarray:
-    """For every TCP cell of ``grid``, the TCP's height when the profile (cells, low) touches down."""
+def _lowest(points: np.ndarray, down: np.ndarray, cell: float) -> np.ndarray:
+    """The points lowest along ``down`` (unit) in each ``cell``-wide column about it."""
+    if not len(points):
+        return points
+    e1 = np.cross(down, [1.0, 0.0, 0.0] if abs(down[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(down, e1)
+    ij = np.floor(np.c_[points @ e1, points @ e2] / cell).astype(np.int64)
+    k = 1 << 20
+    keys = (ij[:, 0] + k // 2) * k + ij[:, 1] + k // 2
+    depth = points @ down
+    order = np.lexsort((-depth, keys))  # by column, the lowest (deepest along down) first
+    first = np.r_[True, keys[order][1:] != keys[order][:-1]]
+    return points[order[first]]
+
+
+def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float,
+          window: tuple[slice, slice] | None = None) -> np.ndarray:
+    """For every TCP cell of ``grid`` (in ``window``, else all; -inf outside it), the TCP's height
+    when the profile (cells, low) touches down."""
     pad = int(np.abs(cells).max()) if len(cells) else 0
     G = np.pad(grid, pad, constant_values=pad_value)
-    nx, ny = grid.shape
-    out = np.full(grid.shape, -np.inf)
+    wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+    part = np.full((wi.stop - wi.start, wj.stop - wj.start), -np.inf)
     for (di, dj), b in zip(cells, low):
-        np.maximum(out, G[pad + di:pad + di + nx, pad + dj:pad + dj + ny] - b, out=out)
+        np.maximum(part, G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] - b,
+                   out=part)
+    out = np.full(grid.shape, -np.inf)
+    out[wi, wj] = part
     return out
+
+
+@dataclass(frozen=True)
+class PlacePose:
+    """A hand pose over the bin (its lowest point ``clearance`` above the rim or what it would rest
+    on), what it costs, and for a tall object to be pushed over after its release: ``push`` (3,)
+    the hand's straight move (world, m), ``pivot`` (3,) a point on the bottom edge it tips about,
+    from the TCP (world axes; the hand holds it there down to the release) and ``axis`` (3,) the
+    world axis it turns +90 deg about."""
+
+    T_world_tcp: np.ndarray
+    cost: float
+    push: np.ndarray | None = None
+    pivot: np.ndarray | None = None
+    axis: np.ndarray | None = None
+
+    def toppled(self, T_world_obj: np.ndarray, T_world_tcp: np.ndarray) -> np.ndarray:
+        """The object's pose ``T_world_obj``, released with the hand at ``T_world_tcp``, turned
+        over its edge (unchanged without a push)."""
+        if self.push is None:
+            return T_world_obj
+        pivot = np.asarray(T_world_tcp, float)[:3, 3] + self.pivot
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec(np.pi / 2 * self.axis).as_matrix()
+        T[:3, 3] = pivot - T[:3, :3] @ pivot
+        return T @ T_world_obj
+
+
+def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Points ``po`` (TCP-relative, bin axes) of an object standing on its lowest points turned
+    +90 deg over its bottom edge furthest along the horizontal unit ``u``: (points, pivot's
+    offset along u, pivot's z)."""
+    s = po[:, :2] @ u[:2]
+    bottom = po[:, 2] <= po[:, 2].min() + 0.01
+    s_p, z_p = float(s[bottom].max()), float(po[:, 2].min())
+    out = po.copy()
+    out[:, :2] += np.outer((s_p + (po[:, 2] - z_p)) - s, u[:2])
+    out[:, 2] = z_p + (s_p - s)
+    return out, s_p, z_p
 
 
 def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.ndarray, hand_tcp: np.ndarray, *,
                 yaws: np.ndarray, clearance: float, corner_weight: float = 0.1, per_yaw: int = 12,
-                spacing: float = 0.03, robot_xy=None) -> tuple[list[np.ndarray], list[float], dict]:
-    """Hand poses over the bin, cheapest first (module notes), and what they cost.
+                spacing: float = 0.03, robot_xy=None, topple_above: float | None = None,
+                push_extra: float = 0.03) -> tuple[list[PlacePose], dict]:
+    """Hand poses over the bin, cheapest first (module notes).
 
     ``T_world_tcp``: the hand at the grasp; ``carried_world`` (n, 3): points on the carried object
     (world, at the grasp); ``hand_tcp`` (m, 3): points on the hand (TCP frame). Each yaw keeps its
     ``per_yaw`` cheapest TCP cells at least ``spacing`` apart. With ``robot_xy`` (the robot base's
     world x, y) the corners counted are those of the long wall away from the robot: the bin fills
-    from its back, and the hand reaches later spots without passing over what it placed. Returns (poses, costs, info) with
-    ``info``: the best predicted rest (``centre_z``, ``top_z``, bin frame) and the number of yaws
-    whose footprint fits at all."""
+    from its back, and the hand reaches later spots without passing over what it placed.
+
+    With ``topple_above`` (m), an object that would stand more than that above the rim on the
+    bin's floor is also offered pushed over: put down standing, released, and pushed along the
+    closing axis (either way) at the fingers by its thickness that way plus ``push_extra``, it
+    tips over its bottom edge and comes to rest lying where the map has room (its centre, corner
+    and box then count lying; the hand's push path must clear the map). Returns (poses, info) with
+    ``info``: the best predicted rest (``centre_z``, ``top_z``, bin frame), the number of yaws
+    whose footprint fits at all and of pushed-over poses kept."""
     T_bin = scene.T_world_bin
     R_bin = T_bin[:3, :3]
     rim = float(scene.bin_inner_extents[2])
+    table = scene.table_height - T_bin[2, 3]
     obj_tcp = (carried_world - T_world_tcp[:3, 3]) @ T_world_tcp[:3, :3]  # TCP frame
-    centre_tcp = obj_tcp.mean(0)
     hand_tcp = hand_tcp[hand_tcp[:, 2] > -HAND_REACH] if len(hand_tcp) else hand_tcp  # z: the approach
+    # turning about the vertical keeps what is lowest: the points lowest per column, once
+    down = T_world_tcp[:3, :3].T @ np.array([0.0, 0.0, -1.0])
+    obj_low, hand_low = _lowest(obj_tcp, down, bmap.cell / 2), _lowest(hand_tcp, down, bmap.cell / 2)
     back = None  # (axis, sign): the wall the corners are counted on along the bin's short axis
     if robot_xy is not None:
         short = int(np.argmin(scene.bin_inner_extents[:2]))
         robot_bin = transform_points(np.linalg.inv(T_bin), np.array([[*robot_xy, T_bin[2, 3]]]))[0]
         back = (short, -1.0 if robot_bin[short] > 0 else 1.0)
-    cand, cost = [], []
-    info = {"fits": 0, "centre_z": None, "top_z": None}
-    for yaw in yaws:
-        R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp[:3, :3]  # the hand over the bin
-        Rb = R_bin.T @ R  # TCP axes in the bin frame
-        po = obj_tcp @ Rb.T
-        ph = hand_tcp @ Rb.T
-        oc, ol = _profile(po, bmap.cell)
-        rest = _rest(bmap.obj, oc, ol, np.inf)
-        if len(ph):
-            hc, hl = _profile(ph, bmap.cell)
-            rest = np.maximum(rest, _rest(bmap.hand, hc, hl, scene.table_height - T_bin[2, 3]))
-        if not np.isfinite(rest).any():
-            continue
-        info["fits"] += 1
-        lo, hi = po[:, :2].min(0), po[:, :2].max(0)
-        nx, ny = rest.shape
-        I, J = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-        X = bmap.origin[0] + bmap.cell * I
-        Y = bmap.origin[1] + bmap.cell * J
+    nx, ny = bmap.obj.shape
+    # the TCP over the inner area or near it (the footprint must lie inside, and it hangs from the TCP)
+    lo_ij = np.maximum(np.floor((-bmap.inner - TCP_REACH - bmap.origin) / bmap.cell).astype(int), 0)
+    hi_ij = np.minimum(np.ceil((bmap.inner + TCP_REACH - bmap.origin) / bmap.cell).astype(int) + 1, [nx, ny])
+    window = (slice(lo_ij[0], hi_ij[0]), slice(lo_ij[1], hi_ij[1]))
+    I, J = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    X = bmap.origin[0] + bmap.cell * I
+    Y = bmap.origin[1] + bmap.cell * J
+
+    def score(rest: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``."""
+        lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
         walls = []
         for k, P in enumerate((X, Y)):  # the footprint's distance from the wall at -inner and at +inner
             near, far = P + lo[k] + bmap.inner[k], bmap.inner[k] - P - hi[k]
             walls.append(np.minimum(near, far) if back is None or back[0] != k else (far if back[1] > 0 else near))
-        wall_x, wall_y = walls
-        centre_z = rest + float((centre_tcp @ Rb.T)[2])
+        centre_z = rest + float(pts[:, 2].mean())
         area = float(np.prod(hi - lo))  # the footprint's box along the bin's axes: square to the walls
-        c = centre_z + corner_weight * (np.maximum(wall_x, 0) + np.maximum(wall_y, 0)) + AREA_WEIGHT * area
+        c = centre_z + corner_weight * (np.maximum(walls[0], 0) + np.maximum(walls[1], 0)) + AREA_WEIGHT * area
         c[~np.isfinite(rest)] = np.inf
-        flat = np.argsort(c, axis=None)
-        kept: list[tuple[int, int]] = []
-        for f in flat:
-            if not np.isfinite(c.flat[f]) or len(kept) >= per_yaw:
-                break
-            i, j = divmod(int(f), ny)
-            if any((i - a) ** 2 + (j - b) ** 2 < (spacing / bmap.cell) ** 2 for a, b in kept):
-                continue
-            kept.append((i, j))
-            z_tcp = max(rest[i, j] + ol.min(), rim) + clearance - ol.min()  # the lowest point above both
-            p_bin = np.array([X[i, j], Y[i, j], z_tcp])
-            T = np.eye(4)
-            T[:3, :3] = R
-            T[:3, 3] = transform_points(T_bin, p_bin[None])[0]
-            cand.append(T)
-            cost.append(float(c[i, j]) + abs(float(yaw)) * 1e-4)
-            if info["centre_z"] is None or centre_z[i, j] < info["centre_z"]:
-                info["centre_z"] = float(centre_z[i, j])
-                info["top_z"] = float(rest[i, j] + po[:, 2].max())
-    order = np.argsort(cost, kind="stable")
-    return [cand[k] for k in order], [cost[k] for k in order], info
+        return c, centre_z
+
+    out: list[PlacePose] = []
+    info = {"fits": 0, "centre_z": None, "top_z": None, "pushed": 0}
+    for yaw in yaws:
+        R = Rotation.from_euler("z", yaw).as_matrix() @ T_world_tcp[:3, :3]  # the hand over the bin
+        Rb = R_bin.T @ R  # TCP axes in the bin frame
+        po = obj_tcp @ Rb.T
+        oc, ol = _profile(obj_low @ Rb.T, bmap.cell)
+        rest = _rest(bmap.obj, oc, ol, np.inf, window)
+        hand_rest = None
+        if len(hand_low):
+            hc, hl = _profile(hand_low @ Rb.T, bmap.cell)
+            hand_rest = _rest(bmap.hand, hc, hl, table, window)
+            rest = np.maximum(rest, hand_rest)
+        if not np.isfinite(rest).any():
+            continue
+        info["fits"] += 1
+        variants = [(None,) + score(rest, po)]
+        closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
+        tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
+        if tall and np.linalg.norm(closing) > 0.7:
+            closing /= np.linalg.norm(closing)
+            for u in (closing,):  # the other way is the hand turned a half turn: another yaw
+
+                pt, s_p, z_p = _toppled(po, u)
+                tc, tl = _profile(pt, bmap.cell)
+                rest_t = np.where(np.isfinite(rest), _rest(bmap.obj, tc, tl, np.inf, window), np.inf)
+                d = float(np.ptp(po[:, :2] @ u[:2])) + push_extra
+                if hand_rest is not None:  # the hand, at the height it releases at, clears the map on its way
+                    for f in (0.5, 1.0):
+                        di, dj = np.round(f * d * u[:2] / bmap.cell).astype(int)
+                        shifted = np.full(rest.shape, np.inf)
+                        src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
+                        shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
+                        rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
+                variants.append(((u, d, s_p, z_p),) + score(rest_t, pt))
+        for topple, c, centre_z in variants:
+            finite = np.flatnonzero(np.isfinite(c))
+            if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of
+                finite = finite[np.argpartition(c.flat[finite], NMS_POOL)[:NMS_POOL]]
+            flat = finite[np.argsort(c.flat[finite], kind="stable")]
+            kept: list[tuple[int, int]] = []
+            for f in flat:
+                if not np.isfinite(c.flat[f]) or len(kept) >= per_yaw:
+                    break
+                i, j = divmod(int(f), ny)
+                if any((i - a) ** 2 + (j - b) ** 2 < (spacing / bmap.cell) ** 2 for a, b in kept):
+                    continue
+                kept.append((i, j))
+                z_tcp = max(rest[i, j] + ol.min(), rim) + clearance - ol.min()  # the lowest point above both
+                T = np.eye(4)
+                T[:3, :3] = R
+                T[:3, 3] = transform_points(T_bin, np.array([[X[i, j], Y[i, j], z_tcp]]))[0]
+                cost = float(c[i, j]) + abs(float(yaw)) * 1e-4
+                if topple is None:
+                    out.append(PlacePose(T, cost))
+                else:
+                    u, d, s_p, z_p = topple
+                    u_w = R_bin @ u
+                    out.append(PlacePose(T, cost, push=d * u_w, pivot=R_bin @ np.array([s_p * u[0], s_p * u[1], z_p]),
+                                         axis=np.cross([0.0, 0.0, 1.0], u_w)))
+                    info["pushed"] += 1
+                if info["centre_z"] is None or centre_z[i, j] < info["centre_z"]:
+                    pts = po if topple is None else _toppled(po, topple[0])[0]
+                    info["centre_z"] = float(centre_z[i, j])
+                    info["top_z"] = float(centre_z[i, j] - pts[:, 2].mean() + pts[:, 2].max())
+    out.sort(key=lambda p: p.cost)
+    return out, info

@@ -33,7 +33,7 @@ def _to_bin(scene, T_world):
 
 def _footprint(scene, pose, T_grasp, box):
     """The carried box's corners in the bin frame with the hand at ``pose``."""
-    v = (pose @ np.linalg.inv(T_grasp) @ np.c_[box.vertices, np.ones(8)].T).T[:, :3]
+    v = (pose.T_world_tcp @ np.linalg.inv(T_grasp) @ np.c_[box.vertices, np.ones(8)].T).T[:, :3]
     return (np.linalg.inv(scene.T_world_bin) @ np.c_[v, np.ones(8)].T).T[:, :3]
 
 
@@ -57,9 +57,10 @@ def test_the_map_has_the_floor_the_walls_at_the_rim_and_what_lies_in_the_bin(sce
 def test_an_empty_bin_takes_a_standing_box_in_a_corner_square_to_the_walls(scene):
     box, T = _held_box(scene)
     hand = np.zeros((0, 3))
-    poses, costs, info = place_poses(scene, bin_map(scene, [], gap=0.02), T, surface_points(box), hand,
+    poses, info = place_poses(scene, bin_map(scene, [], gap=0.02), T, surface_points(box), hand,
                                      yaws=YAWS, clearance=0.03)
-    assert poses and costs == sorted(costs)
+    costs = [p.cost for p in poses]
+    assert poses and costs == sorted(costs) and all(p.push is None for p in poses)
     assert info["centre_z"] == pytest.approx(BOX[2] / 2, abs=0.003)
     fp = _footprint(scene, poses[0], T, box)
     half = scene.bin_inner_extents[:2] / 2 - 0.02
@@ -76,12 +77,12 @@ def test_a_taken_corner_is_left_for_the_free_ones(scene):
     box, T = _held_box(scene)
     empty = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
                         clearance=0.03)[0]
-    corner = np.sign(_to_bin(scene, empty[0])[:2, 3])
+    corner = np.sign(_to_bin(scene, empty[0].T_world_tcp)[:2, 3])
     half = scene.bin_inner_extents[:2] / 2
     tall = trimesh.creation.box([0.12, 0.12, 0.2])
     tall.apply_transform(scene.T_world_bin)
     tall.apply_translation([*(corner * (half - 0.06)), 0.1])  # standing in that corner
-    poses, _, info = place_poses(scene, bin_map(scene, [tall]), T, surface_points(box), np.zeros((0, 3)),
+    poses, info = place_poses(scene, bin_map(scene, [tall]), T, surface_points(box), np.zeros((0, 3)),
                                  yaws=YAWS, clearance=0.03)
     fp = _footprint(scene, poses[0], T, box)
     lo, hi = fp[:, :2].min(0), fp[:, :2].max(0)
@@ -98,12 +99,12 @@ def test_a_full_floor_stacks_on_the_lowest_and_the_release_clears_it(scene):
     high = trimesh.creation.box([0.08, 0.08, 0.1])  # a block sticking out of the layer
     high.apply_transform(scene.T_world_bin)
     high.apply_translation([0.0, 0.0, 0.13])
-    poses, _, info = place_poses(scene, bin_map(scene, [layer, high]), T, surface_points(box), np.zeros((0, 3)),
+    poses, info = place_poses(scene, bin_map(scene, [layer, high]), T, surface_points(box), np.zeros((0, 3)),
                                  yaws=YAWS, clearance=0.03)
     assert info["centre_z"] == pytest.approx(0.08 + 0.03, abs=0.003)
     fp = _footprint(scene, poses[0], T, box)
     assert fp[:, 2].min() == pytest.approx(scene.bin_inner_extents[2] + 0.03, abs=1e-6)
-    poses, _, info = place_poses(scene, bin_map(scene, [layer.copy().apply_translation([0, 0, 0.1])]), T,
+    poses, info = place_poses(scene, bin_map(scene, [layer.copy().apply_translation([0, 0, 0.1])]), T,
                                  surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
     fp = _footprint(scene, poses[0], T, box)
     assert fp[:, 2].min() == pytest.approx(0.18 + 0.03, abs=0.002)  # over the layer sticking out 6 cm
@@ -112,7 +113,7 @@ def test_a_full_floor_stacks_on_the_lowest_and_the_release_clears_it(scene):
 def test_the_fingers_touch_down_first_where_they_reach_below_the_object(scene):
     box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.05)
     fingers = np.array([[0.0, y, z] for y in (-0.04, 0.04) for z in (0.0, 0.055)])  # TCP frame, z: down
-    poses, _, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), fingers, yaws=YAWS,
+    poses, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), fingers, yaws=YAWS,
                                  clearance=0.03)
     # the fingertips are 0.055 below the TCP, the box's bottom 0.01: the box stops 4.5 cm up
     assert info["centre_z"] == pytest.approx(0.045 + 0.03, abs=0.003)
@@ -120,7 +121,7 @@ def test_the_fingers_touch_down_first_where_they_reach_below_the_object(scene):
 
 def test_an_object_wider_than_the_bin_has_no_pose(scene):
     box, T = _held_box(scene, (0.5, 0.5, 0.05))
-    poses, _, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
+    poses, info = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
                                  clearance=0.03)
     assert poses == [] and info["fits"] == 0
 
@@ -130,9 +131,43 @@ def test_with_the_robot_given_the_bin_fills_from_its_back_wall(scene):
     half = scene.bin_inner_extents[:2] / 2 - 0.02
     for side in (-1.0, 1.0):  # the robot in front of the bin's -y wall, then of its +y wall
         robot = scene.T_world_bin[:2, 3] + [0.0, 0.5 * side]
-        poses, _, _ = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
+        poses, _ = place_poses(scene, bin_map(scene, []), T, surface_points(box), np.zeros((0, 3)), yaws=YAWS,
                                   clearance=0.03, robot_xy=robot)
         fp = _footprint(scene, poses[0], T, box)
         back = half[1] - fp[:, 1].max() if side < 0 else fp[:, 1].min() + half[1]
         assert back < 0.011, side  # against the long wall away from the robot
         assert min(fp[:, 0].min() + half[0], half[0] - fp[:, 0].max()) < 0.011  # and an end wall
+
+
+def test_a_tall_can_is_offered_pushed_over_and_lies_inside_the_bin(scene):
+    r, h = 0.0375, 0.25  # the dev set's chips can, standing
+    can = trimesh.creation.cylinder(radius=r, height=h, sections=48)
+    can.apply_translation([0.4, 0.0, scene.table_height + h / 2])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0.4, 0.0, scene.table_height + h - 0.03]
+    pts = surface_points(can)
+    standing = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), yaws=YAWS, clearance=0.03)[0]
+    assert all(p.push is None for p in standing)
+    poses, info = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), yaws=YAWS, clearance=0.03,
+                              topple_above=0.03)
+    best = poses[0]
+    assert best.push is not None and info["pushed"] > 0
+    assert info["centre_z"] == pytest.approx(r, abs=0.004)  # lying, not standing (h / 2)
+    closing = best.T_world_tcp[:3, 1]
+    assert abs(abs(best.push @ closing) - np.linalg.norm(best.push)) < 1e-9  # pushed along the closing axis
+    assert np.linalg.norm(best.push) == pytest.approx(2 * r + 0.03, abs=0.004)
+    # lowered onto the floor, let go and pushed: where it lies
+    v = (best.T_world_tcp @ np.linalg.inv(T) @ np.c_[pts, np.ones(len(pts))].T).T[:, :3]
+    floor = scene.T_world_bin[2, 3]
+    drop = v[:, 2].min() - floor
+    T_release = best.T_world_tcp.copy()
+    T_release[2, 3] -= drop
+    T_obj = np.eye(4)
+    T_obj[2, 3] = -drop
+    T_lying = best.toppled(T_obj, T_release)
+    lying = (np.linalg.inv(scene.T_world_bin) @ T_lying @ np.c_[v, np.ones(len(v))].T).T[:, :3]
+    assert lying[:, 2].min() == pytest.approx(0.0, abs=0.003) and lying[:, 2].max() == pytest.approx(2 * r, abs=0.004)
+    half = scene.bin_inner_extents[:2] / 2
+    assert np.all(np.abs(lying[:, :2]) <= half - 0.015)
+    assert max(np.ptp(lying[:, 0]), np.ptp(lying[:, 1])) == pytest.approx(h, abs=0.004)
