@@ -121,6 +121,7 @@ class RunConfig:
     change_min_pixels: int = field(default=150, metadata=spec("px", 1, None, "a connected change this large (outside the placed object) means the scene changed: perceive again"))
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
+    bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
 
@@ -629,6 +630,8 @@ class Runner:
         self.perceive_all()
         if res.placed:
             self._check_placement(track, placed_oid, known)
+        elif res.picked and res.reason.startswith("dropped during the transfer"):
+            self._check_drop(track, placed_oid, res)
 
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
         """After a claimed placement and a new perception: an object that appeared on the table
@@ -665,6 +668,28 @@ class Runner:
                 self.twin.remove_body(oid)
             track.placed, track.gone = False, True
             return
+
+    def _check_drop(self, track: Track, oid: str, res: AttemptResult) -> None:
+        """After a drop during the transfer and a new perception: when the object is no longer on
+        the table (its track gone) and the part of the bin the camera sees changed by at least
+        ``run.bin_drop_pixels``, it fell into the bin on the way: the claim is revised to placed
+        (the attempt row, outcome.json with ``revised``, an event) and the object is not tried
+        again; the attempt stays no success (a drop). It is no body of the twin (where it lies is
+        not known)."""
+        if not track.gone or not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
+            return
+        reason = f"fell into the bin during the transfer (not seen on the table; the bin changed by {res.bin_change_px} px)"
+        row = self.attempt_rows[-1]
+        row.update(placed=True, success=False, agree=row["truth_placed"])  # in the bin, not placed: a drop
+        last_oid, outcome = self.last_outcome or (None, None)
+        if last_oid == oid:
+            outcome.update(placed=True, reason="", revised={"placed": False, "reason": res.reason, "by_frame": self.fid},
+                           notes=[*outcome.get("notes", []), reason])
+            outcome["truth"]["agree"] = outcome["truth"]["in_bin"]
+            self.rec.write_object_json(oid, "outcome.json", outcome)
+        self.rec.event("pick", "revised", object=oid, track=track.id, placed=True, reason=reason, frame=self.fid)
+        self.progress(f"{oid}: {reason}")
+        track.placed, track.gone = True, False
 
     # ---- the summary
     def summary(self, status: str) -> dict:

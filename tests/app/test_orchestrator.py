@@ -220,6 +220,39 @@ def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, 
     assert any(e["event"] == "revised" for e in rec.events())
 
 
+def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tmp_path, monkeypatch):
+    """The attempt reports a drop during the transfer while the object is in the bin (made so
+    here); the camera's part of the bin changed (made so) and the object is no longer on the
+    table: the claim is revised to placed, no disagreement, and the object is not tried again.
+    With the change below ``run.bin_drop_pixels`` the claim stays a drop (a disagreement)."""
+    import app.orchestrator as orchestrator
+    real = orchestrator.attempt
+
+    def dropped_on_the_way(world, twin, target, **kw):
+        res = real(world, twin, target, **kw)
+        if res.placed:
+            res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
+        return res
+    monkeypatch.setattr(orchestrator, "attempt", dropped_on_the_way)
+    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 5000)
+    for limit, revised in ((1500, True), (100000, False)):
+        out = tmp_path / f"s{limit}"
+        assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                     "--set", f"run.bin_drop_pixels={limit}"]) == 0
+        rec = SessionReader(out)
+        s = rec.summary()
+        assert s["attempts"] == 1 and s["truth_successes"] == 1 and len(s["objects_in_bin"]) == 1, s["failures"]
+        oid = rec.object_ids()[0]
+        outcome = rec.object_json(oid, "outcome.json")
+        if revised:
+            assert s["claimed_placed"] == 1 and s["disagreements"] == [] and s["successes"] == 0
+            assert outcome["placed"] and outcome["revised"]["placed"] is False
+            assert any(e["event"] == "revised" and e["placed"] for e in rec.events())
+        else:
+            assert s["claimed_placed"] == 0 and len(s["disagreements"]) == 1
+            assert not outcome["placed"] and "revised" not in outcome
+
+
 def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):
     """No grasp valid at first, each refused only by the target's convex parts while its mesh is
     clear (made so here): the runner decomposes the body again, finer, in place of the old one
