@@ -26,7 +26,8 @@
    ignored), the twin keeps that body in the bin (where it was let go, dropped straight down onto
    what lies there); otherwise (a miss, a drop, a nudged neighbour) everything is perceived again,
    and a claimed placement whose object shows up on the table again is revised
-   (:meth:`Runner._check_placement`). A new perception matches objects to the earlier ones by
+   (:meth:`Runner._check_placement`), as is a drop during the transfer whose object is gone from
+   the table while the bin's visible part changed (:meth:`Runner._check_drop`). A new perception matches objects to the earlier ones by
    position (``run.match_distance``), so attempts count per physical object.
 5. Repeat until no target is left to try, or ``run.max_attempts`` / ``run.max_frames``.
 
@@ -515,8 +516,9 @@ class Runner:
         if res.steps:  # the robot moved: look at the scene (the twin is updated by observe())
             self.capture()
             res.frame_after = self.fid
-            # recorded, not judged by: the camera sees half the bin, and a drop that grazes the bin
-            # changes it as much as one that lands in it (measured: both happen)
+            # the camera sees half the bin, and a drop that grazes the bin can change it as much as
+            # one that lands in it: judged by only for a drop during the transfer whose object is
+            # gone from the table (_check_drop), recorded for every attempt
             res.bin_change_px = self._bin_change()
         share = self.frame_cost_ms.get(oid, {})
         self.compute_s += res.compute_ms / 1000  # its frame's perception was counted with the frame
