@@ -206,7 +206,8 @@ class AttemptResult:
         return compute_ms(self.timings_ms)
 
 
-#: m, heights tried above the lowest release height over the bin (what lies in it may stick out)
+#: m, ``place_planner: centre``: heights tried above the lowest release height over the bin (what
+#: lies in it may stick out); the height map gives the release height itself
 PLACE_HEIGHTS = (0.0, 0.05, 0.10, 0.15, 0.20, 0.25)
 PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
 

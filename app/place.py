@@ -3,7 +3,8 @@ poses over it ranked deepest first, then closest to a corner (deepest-bottom-lef
 
 The bin is gridded in its own frame (``cell`` metres; x along its inner length, z up from its inner
 floor) over the inner area and ``reach`` beyond it on every side. Two maps of how high something
-stands in each cell:
+stands in each cell (the highest sampled surface point there, so a cell is at least as high as
+what stands in it):
 
 - for the **object**: the floor and what the twin has there (the surfaces of its bodies' convex
   parts, sampled), inside the inner area less ``gap`` to the walls; nowhere else (the carried
