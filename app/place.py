@@ -196,7 +196,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
 
     With ``topple_above`` (m), an object that would stand more than that above the rim on the
     bin's floor is also offered pushed over: put down standing, released, and pushed along the
-    closing axis (either way) at the fingers by its thickness that way plus ``push_extra``, it
+    closing axis (the other way is another yaw) by its thickness that way plus ``push_extra``, it
     tips over its bottom edge and comes to rest lying where the map has room (its centre, corner
     and box then count lying; the hand's push path must clear the map). Returns (poses, info) with
     ``info``: the best predicted rest (``centre_z``, ``top_z``, bin frame), the number of yaws
@@ -258,20 +258,19 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
         if tall and np.linalg.norm(closing) > 0.7:
             closing /= np.linalg.norm(closing)
-            for u in (closing,):  # the other way is the hand turned a half turn: another yaw
-
-                pt, s_p, z_p = _toppled(po, u)
-                tc, tl = _profile(pt, bmap.cell)
-                rest_t = np.where(np.isfinite(rest), _rest(bmap.obj, tc, tl, np.inf, window), np.inf)
-                d = float(np.ptp(po[:, :2] @ u[:2])) + push_extra
-                if hand_rest is not None:  # the hand, at the height it releases at, clears the map on its way
-                    for f in (0.5, 1.0):
-                        di, dj = np.round(f * d * u[:2] / bmap.cell).astype(int)
-                        shifted = np.full(rest.shape, np.inf)
-                        src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
-                        shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
-                        rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
-                variants.append(((u, d, s_p, z_p),) + score(rest_t, pt))
+            u = closing  # the other way along it is the hand turned a half turn: another yaw
+            pt, s_p, z_p = _toppled(po, u)
+            tc, tl = _profile(pt, bmap.cell)
+            rest_t = np.where(np.isfinite(rest), _rest(bmap.obj, tc, tl, np.inf, window), np.inf)
+            d = float(np.ptp(po[:, :2] @ u[:2])) + push_extra
+            if hand_rest is not None:  # the hand, at the height it releases at, clears the map on its way
+                for f in (0.5, 1.0):
+                    di, dj = np.round(f * d * u[:2] / bmap.cell).astype(int)
+                    shifted = np.full(rest.shape, np.inf)
+                    src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
+                    shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
+                    rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
+            variants.append(((u, d, s_p, z_p),) + score(rest_t, pt))
         for topple, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of
