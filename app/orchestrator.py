@@ -655,16 +655,8 @@ class Runner:
                 continue
             xy = np.round(np.asarray(t.xy, float), 3).tolist()
             reason = f"not in the bin: seen on the table at {xy} after the release (as {t.object_id}, object {t.id})"
-            row = self.attempt_rows[-1]
-            row.update(placed=False, success=False, reason=reason, agree=not row["truth_placed"])
-            last_oid, outcome = self.last_outcome or (None, None)
-            if last_oid == oid:
-                outcome.update(placed=False, reason=reason, revised={"placed": True, "by_frame": self.fid})
-                outcome["truth"]["agree"] = not outcome["truth"]["in_bin"]
-                self.rec.write_object_json(oid, "outcome.json", outcome)
-            self.rec.event("pick", "revised", object=oid, track=track.id, placed=False, reason=reason,
-                           frame=self.fid, seen_as=t.object_id)
-            self.progress(f"{oid}: {reason}")
+            self._revise(track, oid, placed=False, reason=reason, row_reason=reason, outcome_reason=reason,
+                         seen_as=t.object_id)
             if oid in self.in_bin:
                 self.in_bin.discard(oid)
                 self.twin.remove_body(oid)
@@ -681,17 +673,31 @@ class Runner:
         if not track.gone or not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
             return
         reason = f"fell into the bin during the transfer (not seen on the table; the bin changed by {res.bin_change_px} px)"
+        # the row keeps the drop as its reason (in the bin, but no success); outcome.json, a
+        # placement, has none and notes the revision
+        self._revise(track, oid, placed=True, reason=reason, row_reason=res.reason, outcome_reason="",
+                     was_reason=res.reason)
+        track.placed, track.gone = True, False
+
+    def _revise(self, track: Track, oid: str, *, placed: bool, reason: str, row_reason: str, outcome_reason: str,
+                was_reason: str | None = None, **event) -> None:
+        """Revise the last attempt's claim to ``placed`` after a new perception (module notes,
+        4.): its attempt row, its outcome.json (``revised``: the claim it had, by this frame; a
+        placement notes ``reason``), an event and a progress line."""
         row = self.attempt_rows[-1]
-        row.update(placed=True, success=False, agree=row["truth_placed"])  # in the bin, not placed: a drop
+        row.update(placed=placed, success=False, reason=row_reason, agree=row["truth_placed"] == placed)
         last_oid, outcome = self.last_outcome or (None, None)
         if last_oid == oid:
-            outcome.update(placed=True, reason="", revised={"placed": False, "reason": res.reason, "by_frame": self.fid},
-                           notes=[*outcome.get("notes", []), reason])
-            outcome["truth"]["agree"] = outcome["truth"]["in_bin"]
+            revised = {"placed": not placed, **({"reason": was_reason} if was_reason is not None else {}),
+                       "by_frame": self.fid}
+            outcome.update(placed=placed, reason=outcome_reason, revised=revised)
+            if placed:
+                outcome["notes"] = [*outcome.get("notes", []), reason]
+            outcome["truth"]["agree"] = outcome["truth"]["in_bin"] == placed
             self.rec.write_object_json(oid, "outcome.json", outcome)
-        self.rec.event("pick", "revised", object=oid, track=track.id, placed=True, reason=reason, frame=self.fid)
+        self.rec.event("pick", "revised", object=oid, track=track.id, placed=placed, reason=reason, frame=self.fid,
+                       **event)
         self.progress(f"{oid}: {reason}")
-        track.placed, track.gone = True, False
 
     # ---- the summary
     def summary(self, status: str) -> dict:
