@@ -45,6 +45,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -52,7 +53,7 @@ from scipy.spatial.transform import Rotation
 
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
-from app.place import PlacePose, bin_map, place_poses, surface_points
+from app.place import MAP_REACH, PlacePose, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, gripper_state, path_trajectory
 from robot.motion import plan_motion
@@ -254,7 +255,6 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached", None
 
 
-
 def _carried_points(twin, target: str) -> np.ndarray:
     """The target body's convex parts' vertices in the world (what the checks carry, not its mesh)."""
     return transform_points(twin.body_pose(target), np.asarray(twin.collision_mesh(target).vertices))
@@ -295,16 +295,12 @@ def centred_candidates(twin, T_world_tcp_grasp, target: str, yaws, run_config) -
     return [PlacePose(cands[k], costs[k]) for k in np.argsort(costs, kind="stable")]
 
 
-_HAND_POINTS: dict[int, np.ndarray] = {}
-
-
+@lru_cache(maxsize=8)
 def _open_hand_points(gripper) -> np.ndarray:
-    """Points on the open hand (TCP frame), once per gripper model: the hand as it opens over the
-    bin, wider than holding (its fingers must clear the walls and the neighbours)."""
-    key = id(gripper)
-    if key not in _HAND_POINTS:
-        _HAND_POINTS[key] = surface_points(gripper.mesh(drive=gripper.open_drive), minimum=2000)
-    return _HAND_POINTS[key]
+    """Points on the open hand (TCP frame), once per gripper model (held, so never confused with
+    a later one): the hand as it opens over the bin, wider than holding (its fingers must clear the
+    walls and the neighbours)."""
+    return surface_points(gripper.mesh(drive=gripper.open_drive), minimum=2000)
 
 
 def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, target: str, yaws,
@@ -312,8 +308,7 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
     """``place_planner: heightmap``: deepest first, then into the corners, over the twin's height map
     of the bin (:mod:`app.place`), the hand's fingers and palm counted with the carried object."""
     scene = twin.scene
-    reach = 0.12  # m around the bin's inner area: where the hand may come down over the walls
-    centre, half = scene.T_world_bin[:2, 3], scene.bin_inner_extents[:2] / 2 + reach
+    centre, half = scene.T_world_bin[:2, 3], scene.bin_inner_extents[:2] / 2 + MAP_REACH
     radius = float(np.linalg.norm(half))  # the map's area, turned with the bin, lies in this circle
     meshes = []
     for n in twin.names:
@@ -323,7 +318,7 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
         lo, hi = mesh.bounds[:, :2]
         if np.linalg.norm(np.clip(centre, lo, hi) - centre) <= radius:  # only what stands near the bin
             meshes.append(mesh)
-    bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap, reach=reach)
+    bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap)
     hand = _open_hand_points(validator.gripper)
     carried = surface_points(twin.collision_mesh(target).copy().apply_transform(twin.body_pose(target)))
     poses, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,

@@ -44,6 +44,9 @@ SAMPLE_DENSITY = 40000.0
 #: m of rest height that one square metre of footprint box (along the bin's axes) costs: a box turned
 #: square to the walls (0.012 m^2 for the dev set's cracker box standing) before one turned 45 deg (0.028)
 AREA_WEIGHT = 1.0
+#: m the map reaches beyond the bin's inner area on every side: where the hand may come down over
+#: the walls and what stands beside the bin
+MAP_REACH = 0.12
 #: m, the TCP is tried this far outside the bin's inner area at most (what hangs from it must be inside)
 TCP_REACH = 0.05
 #: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
@@ -72,7 +75,7 @@ def surface_points(mesh: trimesh.Trimesh, density: float = SAMPLE_DENSITY, minim
     return np.vstack([np.asarray(mesh.vertices), pts])
 
 
-def bin_map(scene, meshes_world, *, cell: float = 0.01, gap: float = 0.02, reach: float = 0.12) -> BinMap:
+def bin_map(scene, meshes_world, *, cell: float = 0.01, gap: float = 0.02, reach: float = MAP_REACH) -> BinMap:
     """The bin's height maps (module notes) from the world-frame meshes of what stands there."""
     T_bin = scene.T_world_bin
     half = scene.bin_inner_extents[:2] / 2
