@@ -254,7 +254,7 @@ grasping:
   sampler: antipodal              # antipodal | centroid; antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations
   antipodal:
     n_candidates: 64              # grasps returned at most
-    n_surface_samples: 4096       # surface points drawn (area-weighted); each casts one inward ray
+    n_surface_samples: 8192       # surface points drawn (area-weighted); each casts one inward ray
     friction_coefficient: 0.5     # mu: both contact normals within atan(mu) of the closing axis
     ray_spread: 0.5               # inward rays are drawn within this fraction of the friction cone around -normal
     approach_angles: 8            # approach directions per pair, evenly spaced around the pair axis from the most top-down one
@@ -317,7 +317,7 @@ bodies:
   decompose_face_budget: 2000     # faces, the mesh handed to the decomposition is simplified to at most this (time grows with it)
   decompose_timeout_s: 3.0        # s, time budget of one decomposition backend before falling back to the next
   coacd_threshold: 0.08           # CoACD concavity threshold: lower keeps more detail with more parts (CoACD default 0.05)
-  refine_threshold: 0.04          # CoACD concavity threshold of a body decomposed again because its parts hide a concavity a grasp needs (0: never)
+  refine_threshold: 0.03          # CoACD concavity threshold of a body decomposed again because its parts hide a concavity a grasp needs (0: never)
   coacd_max_convex_hull: 12       # parts, CoACD most convex parts after merging (-1: no limit)
   coacd_resolution: 500           # samples, CoACD surface samples for the concavity metric (CoACD default 2000)
   coacd_mcts_iterations: 30       # CoACD tree-search iterations per cut (default 150)

@@ -337,7 +337,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     ``refine``: decomposes the target's twin body again, finer, returning a note (None when it
     cannot); called once when no grasp is valid and some were rejected only by the body's convex
     parts, not by its mesh (:meth:`GraspValidator.hidden_by_decomposition`), then the grasps are
-    sampled and validated again."""
+    sampled and validated again, those hidden ones among them (a fresh sample may miss a narrow
+    waist that only a few surface samples find)."""
     out = AttemptResult()
     arm, spec = world.arm, world.arm.spec
     out.q_start = arm.q()
@@ -348,12 +349,13 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     timings.update(sampling=0.0, validation=0.0, planning=0.0)
 
     # ---- 1. grasps
-    def grasp_step():
+    def grasp_step(again=()):
         t = time.perf_counter()
         free = validator.collision_free(twin, target) if run_config.sample_collision_free else None
         grasps = sampler(mesh_world, sampler_config, validator.gripper.params(), rng=rng,
                          table_height=twin.scene.table_height, n=run_config.grasp_candidates,
                          is_collision_free=free)
+        grasps = list(grasps) + list(again)  # the grasps a refinement was for, checked on the new body
         timings["sampling"] += 1000 * (time.perf_counter() - t)
         results = validator.validate(grasps, twin, target, physics=True, checked=free) if grasps else []
         if grasps:
@@ -369,7 +371,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         note = refine() if hidden else None
         if note:
             out.notes.append(f"{len(hidden)} grasps met only the body's convex parts, not its mesh: {note}")
-            grasps, results, checked = grasp_step()
+            grasps, results, checked = grasp_step(again=[r.grasp for r in hidden])
     out.n_candidates = len(grasps)
     if not grasps:
         out.reason = "no grasp candidates on the mesh"
@@ -570,15 +572,17 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
 def physics_fallback(results) -> list:
     """The candidates that passed the collision and reachability checks and failed only the
-    physics trial after gripping the object, best first: those that lifted and failed the shake,
-    then by how far the object slipped in the hand during the lift. The trial is pessimistic on
-    purpose (its mass is a multiple of the twin's guess), so where nothing passes, these are the
-    grasps most likely to hold in the world; those that never gripped are left out."""
+    physics trial after gripping the object, best first: those that lifted and failed the shake
+    (slipped, then dropped), then by how far the object slipped in the hand during the lift. The
+    trial is pessimistic on purpose (its mass is a multiple of the twin's guess, and the world's
+    transfer does not shake), so where nothing passes, these are the grasps most likely to hold in
+    the world; those that never gripped or dropped the object during the lift are left out."""
     def key(r):
         info = r.info.get("physics") or {}
-        return (0 if "during shake" in r.reason else 1, info.get("lift_slip", np.inf), -r.grasp.score)
+        return (0 if "during shake" in r.reason else 1, 1 if r.reason.startswith("dropped") else 0,
+                info.get("lift_slip", np.inf), -r.grasp.score)
     held = [r for r in results if r.checks["collision"] and r.checks["reachable"] and r.checks["physics"] is False
-            and "lift_slip" in (r.info.get("physics") or {}) and not r.reason.startswith("dropped")]
+            and "lift_slip" in (r.info.get("physics") or {}) and not r.reason.startswith("dropped during lift")]
     return sorted(held, key=key)
 
 

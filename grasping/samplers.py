@@ -68,7 +68,7 @@ class AntipodalConfig:
     directions around each pair's axis, scored by alignment, centring, clearance and top-down."""
 
     n_candidates: int = field(default=64, metadata=_spec("", 1, 10000, "grasps returned at most"))
-    n_surface_samples: int = field(default=4096, metadata=_spec("", 8, 100000, "surface points drawn (area-weighted); each casts one inward ray"))
+    n_surface_samples: int = field(default=8192, metadata=_spec("", 8, 100000, "surface points drawn (area-weighted); each casts one inward ray"))
     friction_coefficient: float = field(default=0.5, metadata=_spec("", 0.01, 2.0, "mu: both contact normals within atan(mu) of the closing axis"))
     ray_spread: float = field(default=0.5, metadata=_spec("", 0.0, 1.0, "inward rays are drawn within this fraction of the friction cone around -normal"))
     approach_angles: int = field(default=8, metadata=_spec("", 1, 72, "approach directions per pair, evenly spaced around the pair axis from the most top-down one"))

@@ -133,7 +133,7 @@ class BodyConfig:
     coacd_threshold: float = field(default=0.08, metadata={
         "unit": "", "lo": 0.01, "hi": 1.0,
         "doc": "CoACD concavity threshold: lower keeps more detail with more parts (CoACD default 0.05)"})
-    refine_threshold: float = field(default=0.04, metadata={
+    refine_threshold: float = field(default=0.03, metadata={
         "unit": "", "lo": 0.0, "hi": 1.0,
         "doc": "CoACD concavity threshold of a body decomposed again because its parts hide a concavity a grasp needs (0: never)"})
     coacd_max_convex_hull: int = field(default=12, metadata={

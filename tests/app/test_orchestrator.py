@@ -256,11 +256,12 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
 def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):
     """No grasp valid at first, each refused only by the target's convex parts while its mesh is
     clear (made so here): the runner decomposes the body again, finer, in place of the old one
-    (body/ keeps one URDF), validates again and picks it."""
+    (body/ keeps one URDF), validates again, the refused grasps among the new samples, and picks it."""
     from grasping.validation import GraspValidator
-    plain, calls = GraspValidator.validate, []
+    plain, calls, given = GraspValidator.validate, [], []
 
     def first_refused(self, grasps, twin, target, **kw):
+        given.append(list(grasps))  # kept alive: ids stay unique
         results = plain(self, grasps, twin, target, **kw)
         if not calls:
             for r in results:
@@ -276,6 +277,8 @@ def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_p
     rec = SessionReader(out)
     s = rec.summary()
     assert s["successes"] == 1 and len(calls) >= 2 and calls[0] == calls[1], (s["failures"], calls)
+    hidden_again = {id(g) for g in given[0]} & {id(g) for g in given[1]}  # the same Grasp objects, not look-alikes
+    assert hidden_again and len(given[1]) > len(hidden_again), (len(given[0]), len(given[1]), len(hidden_again))
     refined = [e for e in rec.events() if e["event"] == "refined"]
     assert len(refined) == 1 and refined[0]["object"] == calls[0]
     outcome = rec.object_json(calls[0], "outcome.json")

@@ -22,12 +22,13 @@ def test_fallback_keeps_grasps_that_gripped_best_first():
     lift_big = _result(0.9, ok, "slipped 60 mm during lift", {"lift_slip": 0.06})
     lift_small = _result(0.5, ok, "slipped 25 mm during lift", {"lift_slip": 0.025})
     shake = _result(0.3, ok, "slipped 30 mm during shake", {"lift_slip": 0.01, "shake_slip": 0.03})
+    shake_dropped = _result(0.97, ok, "dropped during shake", {"lift_slip": 0.005, "shake_slip": 0.2})
     dropped = _result(0.95, ok, "dropped during lift", {"lift_slip": 0.2})
     no_grip = _result(0.99, ok, "nothing gripped after closing", {"touching": [False, False]})
     collides = _result(0.99, {"collision": False}, "gripper hits table at grasp")
     untried = _result(0.99, {"collision": True, "reachable": True}, "physics trial not run: limit")
-    out = physics_fallback([lift_big, dropped, collides, shake, no_grip, lift_small, untried])
-    assert out == [shake, lift_small, lift_big]
+    out = physics_fallback([lift_big, dropped, shake_dropped, collides, shake, no_grip, lift_small, untried])
+    assert out == [shake, shake_dropped, lift_small, lift_big]
 
 
 def test_fallback_is_empty_when_nothing_gripped():
