@@ -19,7 +19,9 @@ height of the carried object's centre at rest, plus ``corner_weight`` times how 
 stays from the nearest wall along each axis (a corner costs nothing), or along the bin's short axis
 from the long wall away from the robot: deep first, packed into the back corners and along the
 back wall, so that the middle and the front stay free for what comes later (a hammer lying along
-the bin) and the hand does not pass over what it placed. Each kept pose puts the TCP where
+the bin) and the hand does not pass over what it placed. Where the object's centre would rest
+above the rim (on a full bin's pile) the walls no longer hold it and the term turns round: how
+close the footprint comes to any wall costs, so it goes down in the middle of the pile. Each kept pose puts the TCP where
 the object's lowest point is ``clearance`` above the rim or above where it would rest, whichever is
 higher; the pick lowers it from there.
 
@@ -230,13 +232,17 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     def score(rest: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``."""
         lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
-        walls = []
+        walls, middle = [], 0.0
         for k, P in enumerate((X, Y)):  # the footprint's distance from the wall at -inner and at +inner
             near, far = P + lo[k] + bmap.inner[k], bmap.inner[k] - P - hi[k]
             walls.append(np.minimum(near, far) if back is None or back[0] != k else (far if back[1] > 0 else near))
+            middle = middle + bmap.inner[k] - np.clip(np.minimum(near, far), 0, bmap.inner[k])
         centre_z = rest + float(pts[:, 2].mean())
         area = float(np.prod(hi - lo))  # the footprint's box along the bin's axes: square to the walls
-        c = centre_z + corner_weight * (np.maximum(walls[0], 0) + np.maximum(walls[1], 0)) + AREA_WEIGHT * area
+        # the walls hold what rests below their top; an object left on the pile above it slides or
+        # tips over the wall it lies against: there the middle, away from every wall, costs least
+        wall_cost = np.where(centre_z > rim, middle, np.maximum(walls[0], 0) + np.maximum(walls[1], 0))
+        c = centre_z + corner_weight * wall_cost + AREA_WEIGHT * area
         c[~np.isfinite(rest)] = np.inf
         return c, centre_z
 

@@ -110,6 +110,28 @@ def test_a_full_floor_stacks_on_the_lowest_and_the_release_clears_it(scene):
     assert fp[:, 2].min() == pytest.approx(0.18 + 0.03, abs=0.002)  # over the layer sticking out 6 cm
 
 
+def test_on_a_pile_above_the_rim_the_object_goes_down_in_the_middle_not_against_a_wall(scene):
+    """A full bin (its floor covered to 2 cm over the rim): the walls no longer hold what is put on
+    top, so the footprint keeps away from all of them; below the rim it still goes into a corner."""
+    box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.02)
+    half = scene.bin_inner_extents[:2] / 2
+    for height, middle in ((0.14, True), (0.04, False)):
+        layer = trimesh.creation.box([*scene.bin_inner_extents[:2], height])
+        layer.apply_transform(scene.T_world_bin)
+        layer.apply_translation([0.0, 0.0, height / 2])
+        for robot_xy in (None, [0.0, 0.0]):
+            poses, info = place_poses(scene, bin_map(scene, [layer]), T, surface_points(box), np.zeros((0, 3)),
+                                      yaws=YAWS, clearance=0.03, robot_xy=robot_xy)
+            fp = _footprint(scene, poses[0], T, box)
+            gap = np.minimum(fp[:, :2].min(0) + half, half - fp[:, :2].max(0))  # to the nearer wall, per axis
+            if middle:
+                assert info["centre_z"] > scene.bin_inner_extents[2]
+                assert np.all(gap > half - 0.06), (gap, robot_xy)  # the footprint (6 cm) about the middle
+            else:
+                assert info["centre_z"] < scene.bin_inner_extents[2]
+                assert gap.min() < 0.03, (gap, robot_xy)  # against a wall, in a corner
+
+
 def test_the_fingers_touch_down_first_where_they_reach_below_the_object(scene):
     box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.05)
     fingers = np.array([[0.0, y, z] for y in (-0.04, 0.04) for z in (0.0, 0.055)])  # TCP frame, z: down
