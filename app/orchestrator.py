@@ -125,6 +125,8 @@ class RunConfig:
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
+    push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes it this far toward the workspace's middle, once per object, and it is tried again (0: never)"))
+    push_min_offset: float = field(default=0.1, metadata=spec("m", 0.0, 1.0, "objects whose centre lies nearer the workspace's middle than this are not pushed (a push would not bring them within reach)"))
 
 
 # --------------------------------------------------------------------------- helpers
@@ -155,6 +157,7 @@ class Track:
     executed: int = 0  # attempts that moved the robot
     dry: int = 0  # attempts that failed before the robot moved, in the scene ``dry_scene``
     dry_scene: int = -1  # the scene (Runner.sequence: executed attempts so far) of those
+    pushed: bool = False  # pushed toward the middle once (run.push_distance)
     placed: bool = False
     gone: bool = False
     object_id: str | None = None  # its current perception (twin body name), if registered
@@ -220,6 +223,8 @@ class Runner:
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
         self.refined: set[Path] = set()  # URDFs of bodies decomposed again (finer) for a grasp
+        w = config.world
+        self._middle = np.array([np.mean(w.workspace_x), np.mean(w.workspace_y)])  # where pushes go
         self.frame_cost_ms: dict[str, dict] = {}  # per object id: its share of perception and bodies
         self.attempt_rows: list[dict] = []
         self.stage_ms: dict[str, list[float]] = {}
@@ -504,11 +509,14 @@ class Runner:
                           sampler=sampler_fn, sampler_config=scfg, mesh_world=mesh, run_config=self.rc,
                           execution_config=self.exec_cfg, rng=self.rng, progress=self.progress,
                           # only where it can help: the check for hidden grasps meshes the target exactly
-                          refine=(lambda: self._refine(oid)) if self._can_refine(oid) else None)
+                          refine=(lambda: self._refine(oid)) if self._can_refine(oid) else None,
+                          push_toward=None if track.pushed or not self.rc.push_distance else self._middle)
         except KeyboardInterrupt:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it
             res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
+        if any(st.name == "push_aside" for st in res.steps):
+            track.pushed = True
         for k, v in res.timings_ms.items():
             self._stage(k, v)
         if not res.steps:

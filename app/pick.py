@@ -57,11 +57,12 @@ from app.place import MAP_REACH, PlacePose, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, gripper_state, path_trajectory
 from robot.motion import plan_motion
+from robot.arm import top_down
 from robot.planning import Trajectory
 from robot.steps import Step, StepOutcome, execute_step, total_duration
 
 #: Steps during which a robot contact with a body it does not hold counts as a collision.
-FREE_MOTION_STEPS = ("to_pregrasp", "transfer", "lower_into_bin", "rise", "home")
+FREE_MOTION_STEPS = ("to_pregrasp", "to_prepush", "transfer", "lower_into_bin", "rise", "home")
 
 
 @dataclass
@@ -331,14 +332,16 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
             sampler_config, mesh_world, run_config, execution_config: ExecutionConfig,
             rng: np.random.Generator, progress=lambda m: None,
-            refine: Callable[[], str | None] | None = None) -> AttemptResult:
+            refine: Callable[[], str | None] | None = None, push_toward=None) -> AttemptResult:
     """Try to pick the twin body ``target`` and place it in the bin (module notes).
 
     ``refine``: decomposes the target's twin body again, finer, returning a note (None when it
     cannot); called once when no grasp is valid and some were rejected only by the body's convex
     parts, not by its mesh (:meth:`GraspValidator.hidden_by_decomposition`), then the grasps are
     sampled and validated again, those hidden ones among them (a fresh sample may miss a narrow
-    waist that only a few surface samples find)."""
+    waist that only a few surface samples find). ``push_toward`` (x, y), world: where no grasp is
+    valid (or every one sampled met something), the object is pushed that way (:func:`push_aside`)
+    and the attempt ends; None: never."""
     out = AttemptResult()
     arm, spec = world.arm, world.arm.spec
     out.q_start = arm.q()
@@ -372,22 +375,6 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         if note:
             out.notes.append(f"{len(hidden)} grasps met only the body's convex parts, not its mesh: {note}")
             grasps, results, checked = grasp_step(again=[r.grasp for r in hidden])
-    out.n_candidates = len(grasps)
-    if not grasps:
-        out.reason = "no grasp candidates on the mesh"
-        return out
-    out.grasp_results = list(results)
-    valid = sorted(results.valid, key=lambda r: -r.grasp.score)
-    if not valid and run_config.physics_fallback:
-        valid = physics_fallback(results)
-        if valid:
-            out.notes.append(f"no grasp passed the physics trial ({_why(results)}); tried the "
-                             f"{min(len(valid), run_config.grasp_options)} that held best in it, "
-                             f"first: {valid[0].reason}")
-    if not valid:
-        out.reason = f"no valid grasp among {len(grasps)} candidates ({_why(results)})"
-        return out
-
     def plan(start, goal, **kw) -> Trajectory | None:
         m = planner.plan(twin, start, goal, rng=rng, **kw)
         timings["planning"] += m.seconds * 1000
@@ -395,19 +382,6 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                             "ok": m.trajectory is not None, "reason": m.reason, "seconds": m.seconds})
         return m.trajectory
 
-    # ---- 2. to the pre-grasp of the first valid grasp that plans
-    to_pre = None
-    for r in valid[:run_config.grasp_options]:
-        to_pre = plan(out.q_start, r.q_pregrasp)
-        if to_pre is not None:
-            out.grasp = r
-            break
-    if to_pre is None:
-        out.grasp = valid[0]
-        out.reason = f"planning to the pre-grasp failed for the {min(len(valid), run_config.grasp_options)} best " \
-                     f"valid grasps: {out.planned[-1]['reason']}"
-        return out
-    g = out.grasp
     held_body: list[int] = []
 
     def run(step: Step) -> StepOutcome:
@@ -426,6 +400,45 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             traj = path_trajectory(spec, np.array([arm.q(), home]), run_config.approach_speed_scale)
         run(Step.arm("home", traj))
 
+    def no_grasp(reason: str, blocked: bool) -> AttemptResult:
+        # the object may be out of reach or boxed in where it lies: push it toward the middle once
+        out.reason = reason
+        if blocked and push_toward is not None and run_config.push_distance > 0:
+            note = push_aside(world, twin, target, mesh_world, push_toward, planner=planner, validator=validator,
+                              run_config=run_config, plan=plan, run=run, go_home=go_home, timings=timings,
+                              planned=out.planned)
+            out.notes.append(note)
+            if out.steps:
+                out.reason = f"{reason}; {note}"
+        return out
+
+    out.n_candidates = len(grasps)
+    if not grasps:  # blocked when candidates were sampled and each met something; else none fits the hand
+        return no_grasp("no grasp candidates on the mesh", blocked=bool(checked))
+    out.grasp_results = list(results)
+    valid = sorted(results.valid, key=lambda r: -r.grasp.score)
+    if not valid and run_config.physics_fallback:
+        valid = physics_fallback(results)
+        if valid:
+            out.notes.append(f"no grasp passed the physics trial ({_why(results)}); tried the "
+                             f"{min(len(valid), run_config.grasp_options)} that held best in it, "
+                             f"first: {valid[0].reason}")
+    if not valid:
+        return no_grasp(f"no valid grasp among {len(grasps)} candidates ({_why(results)})", blocked=True)
+
+    # ---- 2. to the pre-grasp of the first valid grasp that plans
+    to_pre = None
+    for r in valid[:run_config.grasp_options]:
+        to_pre = plan(out.q_start, r.q_pregrasp)
+        if to_pre is not None:
+            out.grasp = r
+            break
+    if to_pre is None:
+        out.grasp = valid[0]
+        out.reason = f"planning to the pre-grasp failed for the {min(len(valid), run_config.grasp_options)} best " \
+                     f"valid grasps: {out.planned[-1]['reason']}"
+        return out
+    g = out.grasp
     o = run(Step.arm("to_pregrasp", to_pre))
     if not o.success:
         out.reason = f"to_pregrasp: {o.reason}"
@@ -568,6 +581,122 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if out.collisions:
         out.reason = "collision: " + out.collisions[0]
     return out
+
+
+@dataclass
+class PushPlan:
+    """A push of an object along the table: the closed hand's TCP at the start (4, 4, world; the
+    approach straight down, the closing axis along the push, the leading finger's outer face
+    ``clearance`` behind the object), the TCP's straight move (3,) and the object's expected
+    displacement (3,)."""
+
+    T_start: np.ndarray
+    move: np.ndarray
+    shift: np.ndarray
+
+
+def push_start(mesh_world, toward_xy, hand_tcp: np.ndarray, table_height: float, *, distance: float,
+               min_offset: float, clearance: float = 0.015, tip_clearance: float = 0.006,
+               band: float = 0.03) -> PushPlan | None:
+    """Where the closed hand (points ``hand_tcp`` (m, 3), TCP frame) starts to push the object
+    ``mesh_world`` (world) ``distance`` (m) toward ``toward_xy``: behind it on the line through its
+    centre (its back within ``band`` of that line), the fingertips ``tip_clearance`` above the
+    table. None where the object's centre is within ``min_offset`` of ``toward_xy`` already; the
+    push stops short of that point."""
+    v = np.asarray(mesh_world.vertices, float)
+    c = 0.5 * (v.min(0) + v.max(0))
+    u = np.asarray(toward_xy, float)[:2] - c[:2]
+    gap = float(np.linalg.norm(u))
+    if gap < max(min_offset, 1e-6):
+        return None
+    u /= gap
+    w = np.array([-u[1], u[0]])
+    along, across = (v[:, :2] - c[:2]) @ u, (v[:, :2] - c[:2]) @ w
+    near = np.abs(across) <= band
+    back = float(along[near].min() if near.any() else along.min())
+    d = min(distance, gap - min_offset / 2)
+    # the closing axis (TCP y) along the push; what of the hand comes down beside the object (below
+    # its top, 1 cm more) leads: the TCP's z points down, a hand point at TCP z ``a`` is ``a`` below it
+    yaw = float(np.arctan2(u[0], -u[1]))
+    reach = float(v[:, 2].max()) - table_height - tip_clearance + 0.01
+    beside = hand_tcp[hand_tcp[:, 2] > hand_tcp[:, 2].max() - reach]
+    lead = float(np.max(np.abs(beside[:, 1])))  # TCP y points along u (either finger may lead)
+    T = top_down([0.0, 0.0, 0.0], yaw)
+    start_xy = c[:2] + u * (back - lead - clearance)
+    T[:3, 3] = [start_xy[0], start_xy[1], table_height + tip_clearance + float(hand_tcp[:, 2].max())]
+    move = np.r_[u * (clearance + d), 0.0]
+    return PushPlan(T, move, np.r_[u * d, 0.0])
+
+
+def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: MotionPlanner, validator: GraspValidator,
+               run_config, plan, run, go_home, timings: dict, planned: list) -> str:
+    """Push ``target`` along the table toward ``toward_xy`` (:func:`push_start`) with the closed
+    hand: planned to above the start, straight down, the straight push, straight up, home. Checked
+    in the twin first: the hand's ways (clear of everything, the target but for the push itself),
+    and the object where it would be pushed to (clear of the bin and the other bodies). Returns
+    what happened, for the attempt's notes; executes nothing when a check fails."""
+    t = time.perf_counter()
+    hand = validator.gripper
+    closed = hand.closed_drive
+    pts = np.asarray(hand.mesh(drive=closed).vertices, float)
+    lift = 0.08
+
+    def done(note: str) -> str:
+        timings["planning"] += 1000 * (time.perf_counter() - t)
+        return note
+
+    p = push_start(mesh_world, toward_xy, pts, twin.scene.table_height, distance=run_config.push_distance,
+                   min_offset=run_config.push_min_offset)
+    if p is None:
+        return done("push: the object lies in the middle already")
+    T_body = twin.body_pose(target).copy()
+    T_body[:3, 3] += p.shift
+    blocking = twin.meets(target, T_body)
+    if blocking:
+        return done(f"push: no room where it would go ({', '.join(blocking)})")
+    q0 = world.arm.q()
+    ik, cfg = validator.ik, validator.config
+    env, full, _ = validator.scenes(twin, target)  # without and with the target, grown by the validation margin
+    best, why = None, "no IK above the start"
+    for turn in (False, True):  # either finger may lead
+        T = p.T_start.copy()
+        if turn:
+            T[:3, :3] = T[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
+        T_above = T.copy()
+        T_above[2, 3] += lift
+        q, pe, re = ik.solve(T_above[None], q0[None], cfg.ik_iterations)
+        if pe[0] > cfg.ik_position_tolerance or re[0] > np.deg2rad(cfg.ik_rotation_tolerance_deg):
+            continue
+        down = _straight(validator, q[0], np.array([0.0, 0.0, -lift]), step=0.01)
+        push = None if down is None else _straight(validator, down[-1], p.move, step=0.01)
+        up = None if push is None else _straight(validator, push[-1], np.array([0.0, 0.0, lift]), step=0.02)
+        if up is None:
+            why = "no IK along the straight moves"
+            continue
+        why = (validator.path_collision(down, full, drive=closed, what="down")
+               or validator.path_collision(push, env, drive=closed, what="push")
+               or validator.path_collision(up, env, drive=closed, what="rise"))
+        if why is None:
+            best = (q[0], down, push, up)
+            break
+    if best is None:
+        return done(f"push: no free straight push ({why})")
+    to = plan(q0, best[0], drive=closed)
+    if to is None:
+        return done(f"push: planning to above the start failed: {planned[-1]['reason'] if planned else ''}")
+    timings["planning"] += 1000 * (time.perf_counter() - t)
+    spec, scale, blend = world.arm.spec, run_config.approach_speed_scale, run_config.path_blend_rad
+    run(Step.gripper("close"))
+    o = run(Step.arm("to_prepush", to))
+    if o.success:
+        run(Step.arm("push_down", path_trajectory(spec, best[1], scale, blend)))
+        run(Step.arm("push_aside", path_trajectory(spec, best[2], scale, blend)))
+        run(Step.arm("push_rise", path_trajectory(spec, best[3], scale, blend)))
+    run(Step.gripper("open"))
+    go_home(exclude=(target,))
+    d = float(np.linalg.norm(p.shift))
+    return (f"pushed {100 * d:.0f} cm toward ({toward_xy[0]:.2f}, {toward_xy[1]:.2f})" if o.success
+            else f"push: to_prepush: {o.reason}")
 
 
 def physics_fallback(results) -> list:

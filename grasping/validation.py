@@ -453,6 +453,19 @@ class GraspValidator:
         finally:
             model.scene = saved
 
+    def path_collision(self, path: np.ndarray, scene: CollisionScene, *, drive: float, what: str) -> str | None:
+        """Why the joint path (k, n) with the gripper at ``drive`` meets ``scene`` (one of
+        :meth:`scenes`, grown by ``collision_margin``), or None where every state is clear: the
+        check of the validated approaches, for other straight moves near the table (a push)."""
+        model = self.model
+        saved = model.scene
+        model.set_gripper(drive)
+        try:
+            return self._path_collision(path, scene, "", final_allowed=False, what=what)
+        finally:
+            model.scene = saved
+            model.set_gripper(self.gripper.open_drive)
+
     def _path_collision(self, path: np.ndarray, scene: CollisionScene, target: str, *, final_allowed: bool,
                         what: str, offset: int = 0, total: int | None = None) -> str | None:
         """The reason the first invalid state of ``path`` (k, n) fails, or None when all are valid."""

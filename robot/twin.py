@@ -169,6 +169,29 @@ class Twin(Simulation):
         self._place(name, T_world_body)
         self._notify("moved", name)
 
+    def meets(self, name: str, T_world_body: np.ndarray, *, ignore: Iterable[str] = ("table",),
+              margin: float = 0.0) -> list[str]:
+        """What the body ``name``'s convex parts, moved to ``T_world_body`` (4, 4), would touch: the
+        bin's pieces and the other bodies (grown by ``margin``, m), sorted, less ``ignore`` (by
+        default the table it stands on). The body itself is not moved."""
+        ignore = set(ignore)
+        scene = CollisionScene.from_static_scene(self.scene, margin=margin)
+        for other in self.names:
+            if other != name and other not in ignore:
+                scene.add_mesh(other, self.collision_mesh(other), self.body_pose(other))
+        parts = [fcl.CollisionObject(_fcl_convex(p)) for p in self._get(name).parts]
+        t = fcl.Transform(np.asarray(T_world_body, float)[:3, :3], np.asarray(T_world_body, float)[:3, 3])
+        request, hit = fcl.CollisionRequest(), set()
+        for other, _, obj in scene.bodies():
+            if other in ignore or other in hit:
+                continue
+            for part in parts:
+                part.setTransform(t)
+                if fcl.collide(part, obj, request, fcl.CollisionResult()):
+                    hit.add(other)
+                    break
+        return sorted(hit)
+
     def drop(self, name: str, *, onto: Iterable[str] = (), max_drop: float = 1.0, step: float = 0.02,
              tolerance: float = 0.002) -> float:
         """Lower a body straight down until it meets the table, the bin or a body in ``onto`` (its

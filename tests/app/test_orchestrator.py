@@ -286,6 +286,42 @@ def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_p
     assert len(list((out / "objects" / calls[0] / "body").glob("*.urdf"))) == 1
 
 
+def test_an_object_no_grasp_can_take_is_pushed_toward_the_middle_once_and_tried_again(tmp_path, monkeypatch):
+    """No grasp valid on the first try (made so here: every candidate unreachable): the closed hand
+    pushes the object toward the workspace's middle (down, along the table, up), the runner
+    perceives it where it went and picks it; the push is an attempt of its own, recorded with its
+    steps."""
+    from grasping.validation import GraspValidator
+    plain, calls = GraspValidator.validate, []
+
+    def first_unreachable(self, grasps, twin, target, **kw):
+        results = plain(self, grasps, twin, target, **kw)
+        if not calls:
+            for r in results:
+                r.checks.update(collision=True, reachable=False, physics=None)
+                r.reason = "made unreachable by the test"
+        calls.append(target)
+        return results
+    monkeypatch.setattr(GraspValidator, "validate", first_unreachable)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "run.push_min_offset=0.0", "--set", "run.physics_fallback=false"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    first = rec.object_json(calls[0], "outcome.json")
+    assert "pushed" in first["reason"] and not first["placed"], first
+    steps = [st["name"] for st in rec.object_json(calls[0], "trajectory.json")["steps"]]
+    assert steps[:5] == ["close", "to_prepush", "push_down", "push_aside", "push_rise"] and steps[-1] == "home", steps
+    later = [o for o in rec.object_ids() if o != calls[0]]
+    assert s["truth_successes"] == 1 and s["attempts"] == 2 and len(later) == 1, s["failures"]
+    before, after = (trimesh.load(out / "objects" / o / "mesh_world.obj", force="mesh").bounds.mean(axis=0)
+                     for o in (calls[0], later[0]))
+    from app.config import load_config
+    w = load_config(None, []).world
+    middle = np.array([np.mean(w.workspace_x), np.mean(w.workspace_y)])
+    assert np.linalg.norm(middle - after[:2]) < np.linalg.norm(middle - before[:2]) - 0.03, (before, after)
+
+
 def test_bad_input_is_one_clear_error(tmp_path, capsys):
     assert main(["run", "--objects", str(tmp_path / "none"), "--out", str(tmp_path / "s")]) == 2
     assert "not a folder" in capsys.readouterr().err

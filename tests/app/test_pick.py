@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from app.pick import physics_fallback
 from grasping.grasp import Grasp
@@ -36,3 +37,27 @@ def test_fallback_is_empty_when_nothing_gripped():
     assert physics_fallback([_result(0.9, ok, "nothing gripped after closing", {})]) == []
     assert physics_fallback([]) == []
 
+
+
+def test_a_push_starts_behind_the_object_and_moves_it_toward_the_middle():
+    import trimesh
+    from app.pick import push_start
+    box = trimesh.creation.box([0.06, 0.10, 0.05])
+    box.apply_translation([0.50, -0.22, 0.75 + 0.025])
+    hand = np.array([[sx * 0.01, sy * 0.012, z] for sx in (-1, 1) for sy in (-1, 1) for z in (-0.1, 0.05)])
+    middle = np.array([0.43, -0.03])
+    p = push_start(box, middle, hand, 0.75, distance=0.08, min_offset=0.1, clearance=0.015, tip_clearance=0.006)
+    u = (middle - [0.50, -0.22]) / np.linalg.norm(middle - [0.50, -0.22])
+    assert np.allclose(p.T_start[:3, 2], [0, 0, -1]) and np.allclose(p.T_start[:2, 1], u)  # down, closing along u
+    assert p.T_start[2, 3] == pytest.approx(0.75 + 0.006 + 0.05)  # the fingertips 6 mm over the table
+    back = ((box.vertices[:, :2] - [0.50, -0.22]) @ u).min()  # the box's back, along the push
+    lead = (p.T_start[:2, 3] - [0.50, -0.22]) @ u + 0.012  # the leading finger's outer face
+    assert lead == pytest.approx(back - 0.015, abs=1e-9)
+    assert np.allclose(p.shift[:2], 0.08 * u) and np.allclose(p.move[:2], (0.08 + 0.015) * u)
+    assert p.move[2] == 0 and p.shift[2] == 0
+    near = box.copy().apply_translation([-0.05, 0.17, 0.0])  # 5 cm from the middle
+    assert push_start(near, middle, hand, 0.75, distance=0.08, min_offset=0.1) is None
+    close = box.copy().apply_translation([-0.05, 0.07, 0.0])  # 12 cm away: pushed to 5 cm short of it
+    pc = push_start(close, middle, hand, 0.75, distance=0.08, min_offset=0.1)
+    gap = np.linalg.norm(middle - [0.45, -0.15])
+    assert np.linalg.norm(pc.shift) == pytest.approx(gap - 0.05)

@@ -107,6 +107,25 @@ def test_drop_lowers_a_body_onto_the_bin_floor_or_onto_a_body_below_it(clean, bo
     assert 0 <= _lowest_z(twin, "ell") - floor <= 0.0021
 
 
+def test_meets_names_what_a_body_moved_there_would_touch_less_the_table(clean, bodies):
+    """The box at the L's place meets the L; moved into the bin's wall, the wall; where it stands
+    (on the table) nothing, the table being ignored unless asked for; the box itself is not moved."""
+    twin = clean
+    twin.add_body("box", bodies["box"])
+    twin.add_body("ell", bodies["ell"])
+    T = twin.body_pose("box")
+    assert twin.meets("box", T) == []
+    assert twin.meets("box", T, ignore=()) == ["table"]
+    onto_ell = T.copy()
+    onto_ell[:2, 3] = twin.body_pose("ell")[:2, 3] + [0.02, 0.02]
+    assert twin.meets("box", onto_ell) == ["ell"]
+    wall = twin.scene.T_world_bin[:3, 3] - [0.0, twin.scene.bin_inner_extents[1] / 2 + 0.005, 0.0]
+    at_wall = T.copy()
+    at_wall[:2, 3] = wall[:2]
+    assert any(n.startswith("bin_wall") for n in twin.meets("box", at_wall))
+    assert np.allclose(twin.body_pose("box"), T)
+
+
 def test_saved_restores_poses_arm_and_bodies_after_a_push(clean, bodies):
     twin = clean
     twin.add_body("box", bodies["box"])
