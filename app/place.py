@@ -19,9 +19,7 @@ height of the carried object's centre at rest, plus ``corner_weight`` times how 
 stays from the nearest wall along each axis (a corner costs nothing), or along the bin's short axis
 from the long wall away from the robot: deep first, packed into the back corners and along the
 back wall, so that the middle and the front stay free for what comes later (a hammer lying along
-the bin) and the hand does not pass over what it placed. A pose whose support would not bear the
-object (its centre beyond the cells that rest on something, along either axis: it would tip off an
-edge) costs ``TIP_COST`` more, a last resort. Where the object's centre would rest
+the bin) and the hand does not pass over what it placed. Where the object's centre would rest
 above the rim (on a full bin's pile) the walls no longer hold it and the term turns round: how
 close the footprint comes to any wall costs, so it goes down in the middle of the pile. Each kept pose puts the TCP where
 the object's lowest point is ``clearance`` above the rim or above where it would rest, whichever is
@@ -51,9 +49,6 @@ AREA_WEIGHT = 1.0
 #: m the map reaches beyond the bin's inner area on every side: where the hand may come down over
 #: the walls and what stands beside the bin
 MAP_REACH = 0.12
-#: m of rest height a pose costs where what it rests on would not bear it (:func:`_bears`): the
-#: last resort, after every pose that does
-TIP_COST = 0.5
 #: m, the TCP is tried this far outside the bin's inner area at most (what hangs from it must be inside)
 TCP_REACH = 0.05
 #: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
@@ -153,29 +148,6 @@ def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float
     return out
 
 
-def _bears(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, rest: np.ndarray, centre: np.ndarray,
-           pad_value: float, window: tuple[slice, slice] | None = None, tol: float = 0.01) -> np.ndarray:
-    """For every TCP cell, whether what the object would rest on there (``rest``, from :func:`_rest`)
-    bears it: its centre (``centre``, cells from the TCP) lies within the extent, along both axes,
-    of its profile cells that sit within ``tol`` (m) of their support. Where it does not, it rests
-    on an edge or a point off to one side and tips (a can stood on the corner of a box)."""
-    pad = int(np.abs(cells).max()) if len(cells) else 0
-    G = np.pad(grid, pad, constant_values=pad_value)
-    wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
-    R = rest[wi, wj]
-    shape = R.shape
-    lo = [np.full(shape, np.inf), np.full(shape, np.inf)]
-    hi = [np.full(shape, -np.inf), np.full(shape, -np.inf)]
-    for (di, dj), b in zip(cells, low):
-        on = G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] - b >= R - tol
-        for k, d in enumerate((di, dj)):
-            lo[k] = np.where(on, np.minimum(lo[k], d), lo[k])
-            hi[k] = np.where(on, np.maximum(hi[k], d), hi[k])
-    ok = np.ones(grid.shape, bool)
-    ok[wi, wj] = ((lo[0] <= centre[0]) & (centre[0] <= hi[0]) & (lo[1] <= centre[1]) & (centre[1] <= hi[1]))
-    return ok
-
-
 @dataclass(frozen=True)
 class PlacePose:
     """A hand pose over the bin (its lowest point ``clearance`` above the rim or what it would rest
@@ -257,9 +229,8 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     X = bmap.origin[0] + bmap.cell * I
     Y = bmap.origin[1] + bmap.cell * J
 
-    def score(rest: np.ndarray, pts: np.ndarray, bears: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``,
-        ``bears`` (bool) where its support would hold it up."""
+    def score(rest: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``."""
         lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
         walls, middle = [], 0.0
         for k, P in enumerate((X, Y)):  # the footprint's distance from the wall at -inner and at +inner
@@ -271,7 +242,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         # the walls hold what rests below their top; an object left on the pile above it slides or
         # tips over the wall it lies against: there the middle, away from every wall, costs least
         wall_cost = np.where(centre_z > rim, middle, np.maximum(walls[0], 0) + np.maximum(walls[1], 0))
-        c = centre_z + corner_weight * wall_cost + AREA_WEIGHT * area + TIP_COST * ~bears
+        c = centre_z + corner_weight * wall_cost + AREA_WEIGHT * area
         c[~np.isfinite(rest)] = np.inf
         return c, centre_z
 
@@ -283,7 +254,6 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         po = obj_tcp @ Rb.T
         oc, ol = _profile(obj_low @ Rb.T, bmap.cell)
         rest = _rest(bmap.obj, oc, ol, np.inf, window)
-        bears = _bears(bmap.obj, oc, ol, rest, po[:, :2].mean(0) / bmap.cell, np.inf, window)
         hand_rest = None
         if len(hand_low):
             hc, hl = _profile(hand_low @ Rb.T, bmap.cell)
@@ -292,7 +262,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         if not np.isfinite(rest).any():
             continue
         info["fits"] += 1
-        variants = [(None,) + score(rest, po, bears)]
+        variants = [(None,) + score(rest, po)]
         closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
         if tall and np.linalg.norm(closing) > 0.7:
@@ -301,7 +271,6 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
             pt, s_p, z_p = _toppled(po, u)
             tc, tl = _profile(pt, bmap.cell)
             rest_t = np.where(np.isfinite(rest), _rest(bmap.obj, tc, tl, np.inf, window), np.inf)
-            bears_t = _bears(bmap.obj, tc, tl, rest_t, pt[:, :2].mean(0) / bmap.cell, np.inf, window)
             d = float(np.ptp(po[:, :2] @ u[:2])) + push_extra
             if hand_rest is not None:  # the hand, at the height it releases at, clears the map on its way
                 for f in (0.5, 1.0):
@@ -310,7 +279,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
                     shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
                     rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
-            variants.append(((u, d, s_p, z_p),) + score(rest_t, pt, bears_t))
+            variants.append(((u, d, s_p, z_p),) + score(rest_t, pt))
         for topple, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of

@@ -132,31 +132,6 @@ def test_on_a_pile_above_the_rim_the_object_goes_down_in_the_middle_not_against_
                 assert gap.min() < 0.03, (gap, robot_xy)  # against a wall, in a corner
 
 
-def test_an_object_goes_down_where_what_it_rests_on_bears_it(scene, monkeypatch):
-    """A platform 8 cm high fills the bin but for a trench 8 cm wide along each short wall, too
-    narrow for a 9 cm box (the walls keep it 2 cm off): the box rests on the platform at the same
-    height wherever it goes, but in a corner its centre lies over the trench and it would tip off
-    the platform's edge. Borne, it goes down with its centre over the platform; without that test
-    the corner would win."""
-    import app.place as place
-    box, T = _held_box(scene, (0.09, 0.09, 0.06), depth=0.02)
-    inner = scene.bin_inner_extents
-    platform = trimesh.creation.box([inner[0] - 0.16, inner[1], 0.08])
-    platform.apply_transform(scene.T_world_bin)
-    platform.apply_translation([0.0, 0.0, 0.04])
-    edge = (inner[0] - 0.16) / 2
-    bmap = bin_map(scene, [platform])
-
-    def centre_x(tip_cost):
-        monkeypatch.setattr(place, "TIP_COST", tip_cost)
-        poses, info = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
-        assert info["centre_z"] == pytest.approx(0.08 + 0.03, abs=0.003)  # on the platform either way
-        return _footprint(scene, poses[0], T, box)[:, 0].mean()
-
-    assert abs(centre_x(place.TIP_COST)) <= edge + 0.0075  # over the platform (to half a cell)
-    assert abs(centre_x(0.0)) > edge + 0.0075  # the corner, over the trench
-
-
 def test_the_fingers_touch_down_first_where_they_reach_below_the_object(scene):
     box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.05)
     fingers = np.array([[0.0, y, z] for y in (-0.04, 0.04) for z in (0.0, 0.055)])  # TCP frame, z: down
