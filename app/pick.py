@@ -681,10 +681,10 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
             break
     if best is None:
         return done(f"push: no free straight push ({why})")
+    done("")  # the checks so far; plan() counts its own time
     to = plan(q0, best[0], drive=closed)
     if to is None:
-        return done(f"push: planning to above the start failed: {planned[-1]['reason'] if planned else ''}")
-    timings["planning"] += 1000 * (time.perf_counter() - t)
+        return f"push: planning to above the start failed: {planned[-1]['reason'] if planned else ''}"
     spec, scale, blend = world.arm.spec, run_config.approach_speed_scale, run_config.path_blend_rad
     run(Step.gripper("close"))
     o = run(Step.arm("to_prepush", to))
