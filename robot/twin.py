@@ -174,22 +174,25 @@ class Twin(Simulation):
         """What the body ``name``'s convex parts, moved to ``T_world_body`` (4, 4), would touch: the
         bin's pieces and the other bodies (grown by ``margin``, m), sorted, less ``ignore`` (by
         default the table it stands on). The body itself is not moved."""
-        ignore = set(ignore)
-        scene = CollisionScene.from_static_scene(self.scene, margin=margin)
-        for other in self.names:
-            if other != name and other not in ignore:
-                scene.add_mesh(other, self.collision_mesh(other), self.body_pose(other))
-        parts = [fcl.CollisionObject(_fcl_convex(p)) for p in self._get(name).parts]
-        t = fcl.Transform(np.asarray(T_world_body, float)[:3, :3], np.asarray(T_world_body, float)[:3, 3])
-        request, hit = fcl.CollisionRequest(), set()
+        ignore = frozenset(ignore)
+        scene = self.collision_scenes((margin,), exclude=(name, *ignore))[0]
+        return self._touching(name, T_world_body, scene, skip=ignore)
+
+    def _touching(self, name: str, T_world_body: np.ndarray, scene: CollisionScene, *, skip=frozenset(),
+                  first: bool = False) -> list[str]:
+        """The bodies of ``scene`` (but ``skip``) that ``name``'s convex parts at ``T_world_body``
+        touch, sorted (with ``first``: the first found alone). The parts are put back at the body's
+        pose after."""
+        parts = self._fcl_at(name, T_world_body)
+        request, hit = fcl.CollisionRequest(), []
         for other, _, obj in scene.bodies():
-            if other in ignore or other in hit:
+            if other in skip:
                 continue
-            for part in parts:
-                part.setTransform(t)
-                if fcl.collide(part, obj, request, fcl.CollisionResult()):
-                    hit.add(other)
+            if any(fcl.collide(p, obj, request, fcl.CollisionResult()) for p in parts):
+                hit.append(other)
+                if first:
                     break
+        self._fcl_at(name, self.body_pose(name))
         return sorted(hit)
 
     def drop(self, name: str, *, onto: Iterable[str] = (), max_drop: float = 1.0, step: float = 0.02,
@@ -198,20 +201,14 @@ class Twin(Simulation):
         convex parts against theirs, no margin), leaving it within ``tolerance`` above that; returns
         how far it went (m; 0 when it touches already). Where an object let go in mid-air came to
         rest, as far as the twin can tell without its tumbling."""
-        support = CollisionScene.from_static_scene(self.scene)
-        for other in onto:
-            if other != name:
-                support.add_mesh(other, self.collision_mesh(other), self.body_pose(other))
-        others = [obj for _, _, obj in support.bodies()]
-        parts = self.fcl_objects()[name]
+        onto = set(onto) - {name}
+        support = self.collision_scenes((0.0,), exclude=[n for n in self.names if n not in onto])[0]
         T0 = self.body_pose(name)
-        request = fcl.CollisionRequest()
 
         def hits(dz: float) -> bool:
-            t = fcl.Transform(T0[:3, :3], T0[:3, 3] - [0.0, 0.0, dz])
-            for part in parts:
-                part.setTransform(t)
-            return any(fcl.collide(p, o, request, fcl.CollisionResult()) for p in parts for o in others)
+            T = T0.copy()
+            T[2, 3] -= dz
+            return bool(self._touching(name, T, support, first=True))
 
         lo, hi = 0.0, None  # free at lo, in contact at hi
         if hits(0.0):
@@ -327,15 +324,18 @@ class Twin(Simulation):
     def fcl_objects(self) -> dict[str, list[fcl.CollisionObject]]:
         """Per body, one ``fcl.CollisionObject`` per convex part at the body's current pose
         (geometry built once per body; the transforms are set on each call)."""
-        out = {}
-        for name, e in self._bodies.items():
-            if not e.fcl:
-                e.fcl = [fcl.CollisionObject(_fcl_convex(p)) for p in e.parts]
-            T = self.body_pose(name)
-            for obj in e.fcl:
-                obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
-            out[name] = e.fcl
-        return out
+        return {name: self._fcl_at(name, self.body_pose(name)) for name in self._bodies}
+
+    def _fcl_at(self, name: str, T_world_body: np.ndarray) -> list[fcl.CollisionObject]:
+        """The body's convex parts as FCL objects (built once), set at ``T_world_body``."""
+        e = self._get(name)
+        if not e.fcl:
+            e.fcl = [fcl.CollisionObject(_fcl_convex(p)) for p in e.parts]
+        T = np.asarray(T_world_body, float)
+        t = fcl.Transform(T[:3, :3], T[:3, 3])
+        for obj in e.fcl:
+            obj.setTransform(t)
+        return e.fcl
 
 
 def _fcl_convex(part: trimesh.Trimesh) -> fcl.Convex:
