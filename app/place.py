@@ -262,7 +262,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         if not np.isfinite(rest).any():
             continue
         info["fits"] += 1
-        variants = [(None,) + score(rest, po)]
+        variants = [(None, po) + score(rest, po)]
         closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
         if tall and np.linalg.norm(closing) > 0.7:
@@ -279,15 +279,15 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
                     shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
                     rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
-            variants.append(((u, d, s_p, z_p),) + score(rest_t, pt))
-        for topple, c, centre_z in variants:
+            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt))
+        for topple, pts, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of
                 finite = finite[np.argpartition(c.flat[finite], NMS_POOL)[:NMS_POOL]]
             flat = finite[np.argsort(c.flat[finite], kind="stable")]
             kept: list[tuple[int, int]] = []
-            for f in flat:
-                if not np.isfinite(c.flat[f]) or len(kept) >= per_yaw:
+            for f in flat:  # finite costs only
+                if len(kept) >= per_yaw:
                     break
                 i, j = divmod(int(f), ny)
                 if any((i - a) ** 2 + (j - b) ** 2 < (spacing / bmap.cell) ** 2 for a, b in kept):
@@ -307,7 +307,6 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                                          axis=np.cross([0.0, 0.0, 1.0], u_w)))
                     info["pushed"] += 1
                 if info["centre_z"] is None or centre_z[i, j] < info["centre_z"]:
-                    pts = po if topple is None else _toppled(po, topple[0])[0]
                     info["centre_z"] = float(centre_z[i, j])
                     info["top_z"] = float(centre_z[i, j] - pts[:, 2].mean() + pts[:, 2].max())
     out.sort(key=lambda p: p.cost)
