@@ -667,9 +667,9 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         q, pe, re = ik.solve(T_above[None], q0[None], cfg.ik_iterations)
         if pe[0] > cfg.ik_position_tolerance or re[0] > np.deg2rad(cfg.ik_rotation_tolerance_deg):
             continue
-        down = _straight(validator, q[0], np.array([0.0, 0.0, -lift]), step=0.01)
+        down = _straight_up(validator, q[0], -lift, step=0.01)
         push = None if down is None else _straight(validator, down[-1], p.move, step=0.01)
-        up = None if push is None else _straight(validator, push[-1], np.array([0.0, 0.0, lift]), step=0.02)
+        up = None if push is None else _straight_up(validator, push[-1], lift)
         if up is None:
             why = "no IK along the straight moves"
             continue
@@ -681,7 +681,7 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
             break
     if best is None:
         return done(f"push: no free straight push ({why})")
-    done("")  # the checks so far; plan() counts its own time
+    timings["planning"] += 1000 * (time.perf_counter() - t)  # the checks; plan() counts its own time
     to = plan(q0, best[0], drive=closed)
     if to is None:
         return f"push: planning to above the start failed: {planned[-1]['reason'] if planned else ''}"
