@@ -138,6 +138,8 @@ generation:
     symmetry_yaw_step: 15.0       # deg, yaw step of that search
     footprint_pad: 0.006          # m, the carved volume extends at most this beyond the observed and mirrored points
     hidden_reach: 0.03            # m, the carved volume reaches at most this far (horizontally) from the observed and mirrored points: what hides the rest of the object from the view (a neighbour, the bin's wall) leaves it unknown, not unbounded
+    hidden_slope: 0.4             # below an observed or mirrored point, the carved volume reaches at most hidden_pad plus this much horizontally per metre of drop (a downward cone; a lying cylinder's hidden widest line needs 0.37-0.48 at the camera's elevations, the rays graze past the far silhouette at 0.5-1.2): 0 = off
+    hidden_pad: 0.004             # m, that cone's radius at the point itself
     smoothing_iterations: 3       # Taubin smoothing passes on the carved mesh
     max_score_points: 1000        # observed points used for scoring and the symmetry search (a seeded subset)
     max_fit_points: 400           # observed points a primitive is fitted to (a seeded subset)

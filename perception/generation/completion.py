@@ -87,6 +87,10 @@ class CompletionConfig:
         "m", 0.0, 0.1, "the carved volume extends at most this beyond the observed and mirrored points"))
     hidden_reach: float = field(default=0.03, metadata=_spec(
         "m", 0.0, 1.0, "the carved volume reaches at most this far (horizontally) from the observed and mirrored points: what hides the rest of the object from the view (a neighbour, the bin's wall) leaves it unknown, not unbounded"))
+    hidden_slope: float = field(default=0.4, metadata=_spec(
+        "", 0.0, 10.0, "below an observed or mirrored point, the carved volume reaches at most hidden_pad plus this much horizontally per metre of drop (a downward cone; a lying cylinder's hidden widest line needs 0.37-0.48 at the camera's 39-65 deg elevations, a box's hidden face is vertical): the view's rays graze past the far silhouette at 0.5-1.2 m per m and left the hidden far side up to a centimetre too wide; 0: off"))
+    hidden_pad: float = field(default=0.004, metadata=_spec(
+        "m", 0.0, 0.1, "that cone's radius at the point itself (grid cells within it of the point's cell)"))
     smoothing_iterations: int = field(default=3, metadata=_spec("", 0, 100, "Taubin smoothing passes on the carved mesh"))
     max_score_points: int = field(default=1000, metadata=_spec("", 50, 100000, "observed points used for scoring and the symmetry search (a seeded subset)"))
     max_fit_points: int = field(default=400, metadata=_spec("", 20, 100000, "observed points a primitive is fitted to (a seeded subset)"))
@@ -376,6 +380,29 @@ def _footprint(points: np.ndarray, lo: np.ndarray, n: np.ndarray, vox: float, re
     return ndimage.distance_transform_edt(~cols) <= reach / vox
 
 
+def _below_cones(points: np.ndarray, lo: np.ndarray, n: np.ndarray, vox: float, slope: float,
+                 pad: float) -> np.ndarray:
+    """(n[0], n[1], n[2]) bool: grid cells within ``pad + slope * drop`` (m, horizontally) of one of
+    ``points`` (support frame) at least as high, ``drop`` being how far the cell lies below it;
+    cells above the highest point are all allowed (nothing seen bounds them from above).
+
+    The distance in layer k is min over the layers j >= k of (distance to layer j's points - slope
+    * (z_j - z_k)): from the top down, the layer's own distance transform against the layer above's
+    less ``slope * vox``."""
+    ijk = np.clip(np.floor((points - lo) / vox + 0.5).astype(int), 0, n - 1)
+    out = np.ones(tuple(int(v) for v in n), bool)
+    D = np.full((n[0], n[1]), np.inf)
+    for k in range(int(ijk[:, 2].max()), -1, -1):
+        D -= slope * vox
+        at = ijk[ijk[:, 2] == k]
+        if len(at):
+            cols = np.zeros((n[0], n[1]), bool)
+            cols[at[:, 0], at[:, 1]] = True
+            D = np.minimum(D, vox * ndimage.distance_transform_edt(~cols))
+        out[:, :, k] = D <= pad
+    return out
+
+
 def carve(view: _View, cfg: CompletionConfig) -> tuple[trimesh.Trimesh | None, dict]:
     """Symmetric carving (see the module docstring): (closed mesh in the support frame or None,
     the symmetry planes found)."""
@@ -401,6 +428,8 @@ def carve(view: _View, cfg: CompletionConfig) -> tuple[trimesh.Trimesh | None, d
     F = np.maximum(F, -vox).reshape(n).astype(np.float32)
     F[[0, -1]] = F[:, [0, -1]] = F[:, :, [0, -1]] = -vox
     F[~_footprint(extent, lo, n, vox, cfg.hidden_reach)] = -vox
+    if cfg.hidden_slope > 0:
+        F[~_below_cones(extent, lo, n, vox, cfg.hidden_slope, cfg.hidden_pad)] = -vox
     inside = F > 0
     labels, count = ndimage.label(inside, structure=np.ones((3, 3, 3)))
     if count == 0:

@@ -198,3 +198,26 @@ def test_what_hides_the_object_does_not_grow_the_carving_beyond_hidden_reach(sce
     # the bound itself: grid columns within the reach of a column holding a point
     cols = _footprint(np.array([[0.0, 0.0, 0.0]]), np.array([-0.1, -0.1, 0.0]), np.array([51, 51, 5]), 0.004, 0.02)
     assert cols.sum() == (np.hypot(*np.mgrid[-25:26, -25:26]) <= 5).sum() and cols[25, 25]
+
+
+def test_the_hidden_side_keeps_within_a_cone_below_what_was_seen(scenes):
+    """An upright box seen from above: its back face is hidden below its top's far edge, and the
+    rays past that edge leave the carving free to lean out behind it (up to ``hidden_reach``).
+    Below a seen point it reaches at most ``hidden_pad + hidden_slope * drop``: 3 cm under the top
+    the carved back stays within that cone of the true face (it was 2.4 cm out without it)."""
+    from perception.generation.completion import _below_cones
+    obs, true = scenes["box"]
+    cfg = CompletionConfig(candidates=("carve",))
+    out = {s: GENERATORS["completion"](obs, dataclasses.replace(cfg, hidden_slope=s)).mesh for s in (0.0, 0.4)}
+    def top_band_out(mesh):  # how far the carving lies outside the box within 3 cm under its top
+        top = mesh.vertices[:, 2] > true.bounds[1, 2] - 0.03
+        return surface_distance(true, mesh.vertices[top]).max()
+    bound = cfg.hidden_pad + 0.4 * 0.03 + cfg.voxel_size
+    assert top_band_out(out[0.4]) <= bound < top_band_out(out[0.0]), (top_band_out(out[0.4]), top_band_out(out[0.0]))
+    # the bound itself: one point at z = 40 mm over a 4 mm grid; a cell 2 layers (8 mm) below it is
+    # allowed within 4 mm + 0.5 * 8 mm = 8 mm (2 cells) of its column, above it everything is
+    cone = _below_cones(np.array([[0.0, 0.0, 0.04]]), np.array([-0.04, -0.04, 0.0]), np.array([21, 21, 13]),
+                        0.004, 0.5, 0.004)
+    r = np.hypot(*np.mgrid[-10:11, -10:11])
+    assert (cone[:, :, 8] == (r <= 2.0)).all() and (cone[:, :, 10] == (r <= 1.0)).all()
+    assert cone[:, :, 11:].all() and (cone[:, :, 0] == (r <= 6.0)).all()
