@@ -388,6 +388,8 @@ run:
   place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
   place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)
   place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
+  place_top_weight: 1.0           # heightmap: m of cost per metre the placed object's top would stand above the rim (the pile later objects come down on)
+  place_centre_limit: 0.04        # m, heightmap: a place whose object's centre would rest more than this above the rim is taken only where nothing else fits (out of the bin's volume)
   place_corner_weight: 0.1        # heightmap: m of rest height that one metre of footprint distance from the nearest walls (along x plus along y) costs
   place_from_back: true           # heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner
   topple_above: 0.03              # m, heightmap: an object that would stand more than this above the bin's rim is also offered pushed over after its release (put down standing, pushed at the fingers along the closing axis, it tips over and lies); 0: never

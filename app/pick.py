@@ -325,7 +325,8 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
     poses, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
                            clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight,
                            robot_xy=twin.arm.T_world_base[:2, 3] if run_config.place_from_back else None,
-                           topple_above=run_config.topple_above if run_config.topple_above > 0 else None)
+                           topple_above=run_config.topple_above if run_config.topple_above > 0 else None,
+                           top_weight=run_config.place_top_weight, centre_limit=run_config.place_centre_limit)
     return poses
 
 

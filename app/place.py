@@ -21,7 +21,10 @@ from the long wall away from the robot: deep first, packed into the back corners
 back wall, so that the middle and the front stay free for what comes later (a hammer lying along
 the bin) and the hand does not pass over what it placed. Where the object's centre would rest
 above the rim (on a full bin's pile) the walls no longer hold it and the term turns round: how
-close the footprint comes to any wall costs, so it goes down in the middle of the pile. Each kept pose puts the TCP where
+close the footprint comes to any wall costs, so it goes down in the middle of the pile. How far
+its top would stand above the rim costs too (``top_weight``: a cracker box left standing in a
+corner is the tower a hammer later lies on, out of the bin), and a centre more than
+``centre_limit`` above the rim is taken only where nothing else fits. Each kept pose puts the TCP where
 the object's lowest point is ``clearance`` above the rim or above where it would rest, whichever is
 higher; the pick lowers it from there.
 
@@ -51,6 +54,9 @@ AREA_WEIGHT = 1.0
 MAP_REACH = 0.12
 #: m, the TCP is tried this far outside the bin's inner area at most (what hangs from it must be inside)
 TCP_REACH = 0.05
+#: m of cost on a pose whose object's centre would rest more than ``centre_limit`` over the rim:
+#: taken only where nothing else fits
+OVER_LIMIT_COST = 1.0
 #: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
 NMS_POOL = 300
 #: the hand's surface is sampled up to this far behind the TCP (m; what can come down on something)
@@ -190,7 +196,8 @@ def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:
 def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.ndarray, hand_tcp: np.ndarray, *,
                 yaws: np.ndarray, clearance: float, corner_weight: float = 0.1, per_yaw: int = 12,
                 spacing: float = 0.03, robot_xy=None, topple_above: float | None = None,
-                push_extra: float = 0.03) -> tuple[list[PlacePose], dict]:
+                push_extra: float = 0.03, top_weight: float = 0.0, centre_limit: float = np.inf
+                ) -> tuple[list[PlacePose], dict]:
     """Hand poses over the bin, cheapest first (module notes).
 
     ``T_world_tcp``: the hand at the grasp; ``carried_world`` (n, 3): points on the carried object
@@ -242,7 +249,11 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         # the walls hold what rests below their top; an object left on the pile above it slides or
         # tips over the wall it lies against: there the middle, away from every wall, costs least
         wall_cost = np.where(centre_z > rim, middle, np.maximum(walls[0], 0) + np.maximum(walls[1], 0))
-        c = centre_z + corner_weight * wall_cost + AREA_WEIGHT * area
+        # what stands above the rim is the pile the next objects come down on (a standing box left
+        # as a tower under a hammer); a centre above ``centre_limit`` over the rim is no longer in the bin
+        above = np.maximum(np.where(np.isfinite(rest), rest, 0.0) + float(pts[:, 2].max()) - rim, 0.0)
+        c = (centre_z + corner_weight * wall_cost + AREA_WEIGHT * area + top_weight * above
+             + np.where(centre_z > rim + centre_limit, OVER_LIMIT_COST, 0.0))
         c[~np.isfinite(rest)] = np.inf
         return c, centre_z
 

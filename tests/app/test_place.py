@@ -193,3 +193,55 @@ def test_a_tall_can_is_offered_pushed_over_and_lies_inside_the_bin(scene):
     half = scene.bin_inner_extents[:2] / 2
     assert np.all(np.abs(lying[:, :2]) <= half - 0.015)
     assert max(np.ptp(lying[:, 0]), np.ptp(lying[:, 1])) == pytest.approx(h, abs=0.004)
+
+
+def _layer(scene, x, y, height):
+    """A block on the bin's floor over bin-frame x, y ranges, ``height`` tall."""
+    b = trimesh.creation.box([x[1] - x[0], y[1] - y[0], height])
+    b.apply_transform(scene.T_world_bin)
+    b.apply_translation(scene.T_world_bin[:3, :3] @ [(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, height / 2])
+    return b
+
+
+def test_a_tall_can_lies_on_the_pile_rather_than_tower_over_it_from_a_pit(scene):
+    """The floor covered 9 cm high but for a corner pit: standing in the pit, the chips can's centre
+    rests lower (12.5 cm) than lying on the layer (13 cm), but its top would stand 13 cm over the
+    rim, a tower for the next objects; with the top weighed, it is pushed over onto the layer."""
+    r, h = 0.0375, 0.25
+    can = trimesh.creation.cylinder(radius=r, height=h, sections=48)
+    can.apply_translation([0.4, 0.0, scene.table_height + h / 2])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0.4, 0.0, scene.table_height + h - 0.03]
+    pts = surface_points(can)
+    hx, hy = scene.bin_inner_extents[:2] / 2
+    pile = [_layer(scene, (-hx, hx), (-hy, hy - 0.11), 0.09), _layer(scene, (-hx + 0.11, hx), (hy - 0.11, hy), 0.09)]
+    bmap = bin_map(scene, pile)
+    kw = dict(yaws=YAWS, clearance=0.03, topple_above=0.03)
+    (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), **kw)
+    assert best.push is None  # in the pit, standing
+    (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), top_weight=1.0, **kw)
+    assert best.push is not None  # pushed over, onto the layer
+
+
+def test_a_centre_over_the_limit_is_taken_only_where_nothing_else_fits(scene):
+    """A full bin: its floor 2 cm over the rim but for a corner 0.5 cm over it. In the middle the
+    box's centre would rest 5 cm over the rim, in the corner 3.5 cm, but on a pile the corner costs
+    (the walls no longer hold what lies above them): the middle wins, over the 4 cm limit. With the
+    limit the corner is taken; with the whole floor that high, the middle still (nothing else fits)."""
+    box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.02)
+    hx, hy = scene.bin_inner_extents[:2] / 2
+    rim = scene.bin_inner_extents[2]
+    base = _layer(scene, (-hx, hx), (-hy, hy), rim + 0.005)
+    raised = [_layer(scene, (-hx, hx), (-hy, hy - 0.10), rim + 0.02),
+              _layer(scene, (-hx + 0.10, hx), (hy - 0.10, hy), rim + 0.02)]
+    pts, kw = surface_points(box), dict(yaws=YAWS, clearance=0.03)
+    for limit, in_corner in ((np.inf, False), (0.04, True)):
+        poses, _ = place_poses(scene, bin_map(scene, [base, *raised]), T, pts, np.zeros((0, 3)), centre_limit=limit,
+                               **kw)
+        fp = _footprint(scene, poses[0], T, box)  # let go 3 cm over where it would rest (or the rim)
+        assert fp[:, 2].min() == pytest.approx(rim + (0.035 if in_corner else 0.05), abs=0.002), limit
+        assert (fp[:, 0].max() < -hx + 0.10 and fp[:, 1].min() > hy - 0.10) == in_corner, fp
+    full = _layer(scene, (-hx, hx), (-hy, hy), rim + 0.02)
+    poses, _ = place_poses(scene, bin_map(scene, [full]), T, pts, np.zeros((0, 3)), centre_limit=0.04, **kw)
+    assert poses and _footprint(scene, poses[0], T, box)[:, 2].min() == pytest.approx(rim + 0.05, abs=0.002)
