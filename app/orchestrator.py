@@ -128,6 +128,7 @@ class RunConfig:
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes it this far toward the workspace's middle, once per object, and it is tried again (0: never)"))
+    drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
     push_min_offset: float = field(default=0.1, metadata=spec("m", 0.0, 1.0, "objects whose centre lies nearer the workspace's middle than this are not pushed (a push would not bring them within reach)"))
 
 

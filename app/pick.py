@@ -588,12 +588,13 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 class PushPlan:
     """A push of an object along the table: the closed hand's TCP at the start (4, 4, world; the
     approach straight down, the closing axis along the push, the leading finger's outer face
-    ``clearance`` behind the object), the TCP's straight move (3,) and the object's expected
-    displacement (3,)."""
+    ``clearance`` behind the object, or for a drag its fingertips pressed into the object's top),
+    the TCP's straight move (3,) and the object's expected displacement (3,)."""
 
     T_start: np.ndarray
     move: np.ndarray
     shift: np.ndarray
+    drag: bool = False  # the hand presses on the object's top (drag_start) rather than behind it
 
 
 def push_start(mesh_world, toward_xy, hand_tcp: np.ndarray, table_height: float, *, distance: float,
@@ -629,6 +630,31 @@ def push_start(mesh_world, toward_xy, hand_tcp: np.ndarray, table_height: float,
     return PushPlan(T, move, np.r_[u * d, 0.0])
 
 
+def drag_start(mesh_world, toward_xy, hand_tcp: np.ndarray, *, distance: float, min_offset: float,
+               press: float, top_band: float = 0.006) -> PushPlan | None:
+    """Where the closed hand (points ``hand_tcp`` (m, 3), TCP frame) comes down on the object
+    ``mesh_world`` (world) to drag it ``distance`` (m) toward ``toward_xy``, pressing on its top:
+    the fingertips ``press`` into its top point nearest its centre (of those within ``top_band`` of
+    its highest), the closing axis along the drag. The pads' friction on the object beats the
+    table's, and the object goes with the hand (for what lies beyond the arm's reach, where the
+    hand cannot get behind it to push). None where the object's centre is within ``min_offset``
+    of ``toward_xy`` already; the drag stops short of that point."""
+    v = np.asarray(mesh_world.vertices, float)
+    c = 0.5 * (v.min(0) + v.max(0))
+    u = np.asarray(toward_xy, float)[:2] - c[:2]
+    gap = float(np.linalg.norm(u))
+    if gap < max(min_offset, 1e-6):
+        return None
+    u /= gap
+    d = min(distance, gap - min_offset / 2)
+    top = v[v[:, 2] >= v[:, 2].max() - top_band]
+    p = top[np.argmin(np.linalg.norm(top[:, :2] - c[:2], axis=1))]
+    T = top_down([0.0, 0.0, 0.0], float(np.arctan2(u[0], -u[1])))
+    T[:3, 3] = [p[0], p[1], p[2] - press + float(hand_tcp[:, 2].max())]
+    move = np.r_[u * d, 0.0]
+    return PushPlan(T, move, move.copy(), drag=True)
+
+
 def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: MotionPlanner, validator: GraspValidator,
                run_config, plan, run, go_home, timings: dict, planned: list) -> str:
     """Push ``target`` along the table toward ``toward_xy`` (:func:`push_start`) with the closed
@@ -646,20 +672,93 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         timings["planning"] += 1000 * (time.perf_counter() - t)
         return note
 
-    p = push_start(mesh_world, toward_xy, pts, twin.scene.table_height, distance=run_config.push_distance,
-                   min_offset=run_config.push_min_offset)
-    if p is None:
+    plans = []
+    for goal, dist in _push_goals(mesh_world, toward_xy, twin.arm.T_world_base[:2, 3], run_config.push_distance):
+        p = push_start(mesh_world, goal, pts, twin.scene.table_height, distance=dist,
+                       min_offset=run_config.push_min_offset)
+        if p is None:
+            continue
+        plans.append(p)
+        if run_config.drag_press > 0:  # where the hand cannot get behind the object (beyond reach, a neighbour)
+            plans.append(drag_start(mesh_world, goal, pts, distance=dist, min_offset=run_config.push_min_offset,
+                                    press=run_config.drag_press))
+    if not plans:
         return done("push: the object lies in the middle already")
-    T_body = twin.body_pose(target).copy()
-    T_body[:3, 3] += p.shift
-    blocking = twin.meets(target, T_body)
-    if blocking:
-        return done(f"push: no room where it would go ({', '.join(blocking)})")
     q0 = world.arm.q()
-    ik, cfg = validator.ik, validator.config
     env, full, _ = validator.scenes(twin, target)  # without and with the target, grown by the validation margin
-    best, why = None, "no IK above the start"
-    for turn in (False, True):  # either finger may lead
+    whys, best = {}, None
+    w = twin.config.world
+    for p in plans:
+        kind = "drag" if p.drag else "push"
+        T_body = twin.body_pose(target).copy()
+        T_body[:3, 3] += p.shift
+        x, y = T_body[:2, 3]
+        if not (w.workspace_x[0] <= x <= w.workspace_x[1] and w.workspace_y[0] <= y <= w.workspace_y[1]):
+            whys.setdefault(f"{kind}: it would leave the workspace", None)  # the camera's part of the table
+            continue
+        blocking = twin.meets(target, T_body)
+        if blocking:
+            whys.setdefault(f"{kind}: no room where it would go ({', '.join(blocking)})", None)
+            continue
+        found, why = _push_paths(validator, p, q0, lift, env if p.drag else full, env, closed)
+        if found is None:
+            whys.setdefault(f"{kind}: no free straight {kind} ({why})", None)
+            continue
+        best = (p, *found)
+        break
+    if best is None:
+        return done("; ".join(whys))
+    p = best[0]
+    timings["planning"] += 1000 * (time.perf_counter() - t)  # the checks; plan() counts its own time
+    verb = "drag" if p.drag else "push"
+    to = plan(q0, best[1], drive=closed)
+    if to is None:
+        return f"{verb}: planning to above the start failed: {planned[-1]['reason'] if planned else ''}"
+    spec, scale, blend = world.arm.spec, run_config.approach_speed_scale, run_config.path_blend_rad
+    run(Step.gripper("close"))
+    o = run(Step.arm("to_prepush", to))
+    if o.success:
+        run(Step.arm("push_down", path_trajectory(spec, best[2], scale, blend)))
+        run(Step.arm("push_aside", path_trajectory(spec, best[3], scale, blend)))
+        run(Step.arm("push_rise", path_trajectory(spec, best[4], scale, blend)))
+    run(Step.gripper("open"))
+    go_home(exclude=(target,))
+    d = float(np.linalg.norm(p.shift))
+    how = " (dragged, pressing on its top)" if p.drag else ""
+    dest = np.asarray(twin.body_pose(target)[:2, 3] + p.shift[:2])
+    return (f"pushed {100 * d:.0f} cm toward ({dest[0]:.2f}, {dest[1]:.2f}){how}" if o.success
+            else f"{verb}: to_prepush: {o.reason}")
+
+
+def _push_goals(mesh_world, toward_xy, robot_xy, distance: float, turn: float = 0.7):
+    """(goal (x, y), distance) of the pushes tried, preferred first: toward ``toward_xy`` (the
+    workspace's middle), toward the robot (what lies beyond reach comes within it fastest), the
+    middle's direction turned ``turn`` rad either way (past a neighbour in the way); each the whole
+    ``distance``, then half of it. A goal toward the robot or a turned one lies as far off as the
+    middle, so the pushes stop short of it alike."""
+    v = np.asarray(mesh_world.vertices, float)
+    c = 0.5 * (v[:, :2].min(0) + v[:, :2].max(0))
+    to_mid = np.asarray(toward_xy, float)[:2] - c
+    gap = float(np.linalg.norm(to_mid))
+    if gap < 1e-9:
+        return [(np.asarray(toward_xy, float)[:2], distance)]
+    u = to_mid / gap
+    to_robot = np.asarray(robot_xy, float)[:2] - c
+    dirs = [u, to_robot / max(float(np.linalg.norm(to_robot)), 1e-9)]
+    for a in (turn, -turn):
+        ca, sa = np.cos(a), np.sin(a)
+        dirs.append(np.array([ca * u[0] - sa * u[1], sa * u[0] + ca * u[1]]))
+    return [(c + w * gap, f * distance) for f in (1.0, 0.5) for w in dirs]
+
+
+def _push_paths(validator: GraspValidator, p: PushPlan, q0: np.ndarray, lift: float, down_scene, scene,
+                closed: float):
+    """The joint paths of a push (:class:`PushPlan`) with the closed hand: ((q above the start,
+    down, along, up), None), or (None, why): no IK, or a way that meets ``down_scene`` (coming
+    down) or ``scene`` (along and up). Either finger may lead."""
+    ik, cfg = validator.ik, validator.config
+    why = "no IK above the start"
+    for turn in (False, True):
         T = p.T_start.copy()
         if turn:
             T[:3, :3] = T[:3, :3] @ np.diag([-1.0, -1.0, 1.0])
@@ -669,35 +768,17 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         if pe[0] > cfg.ik_position_tolerance or re[0] > np.deg2rad(cfg.ik_rotation_tolerance_deg):
             continue
         down = _straight_up(validator, q[0], -lift, step=0.01)
-        push = None if down is None else _straight(validator, down[-1], p.move, step=0.01)
-        up = None if push is None else _straight_up(validator, push[-1], lift)
+        along = None if down is None else _straight(validator, down[-1], p.move, step=0.01)
+        up = None if along is None else _straight_up(validator, along[-1], lift)
         if up is None:
             why = "no IK along the straight moves"
             continue
-        why = (validator.path_collision(down, full, drive=closed, what="down")
-               or validator.path_collision(push, env, drive=closed, what="push")
-               or validator.path_collision(up, env, drive=closed, what="rise"))
+        why = (validator.path_collision(down, down_scene, drive=closed, what="down")
+               or validator.path_collision(along, scene, drive=closed, what="push")
+               or validator.path_collision(up, scene, drive=closed, what="rise"))
         if why is None:
-            best = (q[0], down, push, up)
-            break
-    if best is None:
-        return done(f"push: no free straight push ({why})")
-    timings["planning"] += 1000 * (time.perf_counter() - t)  # the checks; plan() counts its own time
-    to = plan(q0, best[0], drive=closed)
-    if to is None:
-        return f"push: planning to above the start failed: {planned[-1]['reason'] if planned else ''}"
-    spec, scale, blend = world.arm.spec, run_config.approach_speed_scale, run_config.path_blend_rad
-    run(Step.gripper("close"))
-    o = run(Step.arm("to_prepush", to))
-    if o.success:
-        run(Step.arm("push_down", path_trajectory(spec, best[1], scale, blend)))
-        run(Step.arm("push_aside", path_trajectory(spec, best[2], scale, blend)))
-        run(Step.arm("push_rise", path_trajectory(spec, best[3], scale, blend)))
-    run(Step.gripper("open"))
-    go_home(exclude=(target,))
-    d = float(np.linalg.norm(p.shift))
-    return (f"pushed {100 * d:.0f} cm toward ({toward_xy[0]:.2f}, {toward_xy[1]:.2f})" if o.success
-            else f"push: to_prepush: {o.reason}")
+            return (q[0], down, along, up), None
+    return None, why
 
 
 def physics_fallback(results) -> list:

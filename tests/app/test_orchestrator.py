@@ -322,6 +322,47 @@ def test_an_object_no_grasp_can_take_is_pushed_toward_the_middle_once_and_tried_
     assert np.linalg.norm(middle - after[:2]) < np.linalg.norm(middle - before[:2]) - 0.03, (before, after)
 
 
+def test_where_the_hand_cannot_get_behind_an_object_it_drags_it_pressing_on_its_top(tmp_path, monkeypatch):
+    """As above, with the push from behind out of reach (made so here: its start 2 m away): the
+    closed hand comes down on the object's top, presses into it and drags it toward the middle;
+    the runner perceives it there and picks it."""
+    import app.pick
+    from grasping.validation import GraspValidator
+    plain, calls = GraspValidator.validate, []
+
+    def first_unreachable(self, grasps, twin, target, **kw):
+        results = plain(self, grasps, twin, target, **kw)
+        if not calls:
+            for r in results:
+                r.checks.update(collision=True, reachable=False, physics=None)
+                r.reason = "made unreachable by the test"
+        calls.append(target)
+        return results
+    monkeypatch.setattr(GraspValidator, "validate", first_unreachable)
+    push_start = app.pick.push_start
+
+    def out_of_reach(*a, **kw):
+        p = push_start(*a, **kw)
+        if p is not None:
+            p.T_start[0, 3] += 2.0
+        return p
+    monkeypatch.setattr(app.pick, "push_start", out_of_reach)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "run.push_min_offset=0.0", "--set", "run.physics_fallback=false"]) == 0
+    rec = SessionReader(out)
+    first = rec.object_json(calls[0], "outcome.json")
+    assert "dragged" in first["reason"] and not first["placed"], first
+    later = [o for o in rec.object_ids() if o != calls[0]]
+    assert rec.summary()["truth_successes"] == 1 and len(later) == 1, rec.summary()["failures"]
+    before, after = (trimesh.load(out / "objects" / o / "mesh_world.obj", force="mesh").bounds.mean(axis=0)
+                     for o in (calls[0], later[0]))
+    from app.config import load_config
+    w = load_config(None, []).world
+    middle = np.array([np.mean(w.workspace_x), np.mean(w.workspace_y)])
+    assert np.linalg.norm(middle - after[:2]) < np.linalg.norm(middle - before[:2]) - 0.03, (before, after)
+
+
 def test_bad_input_is_one_clear_error(tmp_path, capsys):
     assert main(["run", "--objects", str(tmp_path / "none"), "--out", str(tmp_path / "s")]) == 2
     assert "not a folder" in capsys.readouterr().err

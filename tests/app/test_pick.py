@@ -61,3 +61,39 @@ def test_a_push_starts_behind_the_object_and_moves_it_toward_the_middle():
     pc = push_start(close, middle, hand, 0.75, distance=0.08, min_offset=0.1)
     gap = np.linalg.norm(middle - [0.45, -0.15])
     assert np.linalg.norm(pc.shift) == pytest.approx(gap - 0.05)
+
+
+def test_a_drag_presses_on_the_objects_top_and_moves_with_it_toward_the_middle():
+    import trimesh
+    from app.pick import drag_start
+    box = trimesh.creation.box([0.06, 0.10, 0.05])
+    box.apply_translation([0.50, -0.22, 0.75 + 0.025])
+    hand = np.array([[sx * 0.01, sy * 0.012, z] for sx in (-1, 1) for sy in (-1, 1) for z in (-0.1, 0.05)])
+    middle = np.array([0.43, -0.03])
+    p = drag_start(box, middle, hand, distance=0.08, min_offset=0.1, press=0.01)
+    u = (middle - [0.50, -0.22]) / np.linalg.norm(middle - [0.50, -0.22])
+    assert p.drag and np.allclose(p.T_start[:3, 2], [0, 0, -1]) and np.allclose(p.T_start[:2, 1], u)
+    assert p.T_start[2, 3] == pytest.approx(0.80 - 0.01 + 0.05)  # the fingertips 1 cm into the top
+    top = box.vertices[box.vertices[:, 2] > 0.799]  # over the top point nearest the centre: a corner here
+    assert np.min(np.linalg.norm(top[:, :2] - p.T_start[:2, 3], axis=1)) == pytest.approx(0, abs=1e-9)
+    assert np.allclose(p.shift, p.move) and np.allclose(p.move[:2], 0.08 * u) and p.move[2] == 0
+    near = box.copy().apply_translation([-0.05, 0.17, 0.0])  # 5 cm from the middle
+    assert drag_start(near, middle, hand, distance=0.08, min_offset=0.1, press=0.01) is None
+
+
+def test_pushes_are_tried_toward_the_middle_the_robot_and_past_a_neighbour_then_shorter():
+    import trimesh
+    from app.pick import _push_goals
+    box = trimesh.creation.box([0.06, 0.10, 0.05])
+    box.apply_translation([0.50, -0.22, 0.775])
+    middle, robot = np.array([0.43, -0.03]), np.array([0.0, 0.0])
+    goals = _push_goals(box, middle, robot, 0.08, turn=0.7)
+    c = np.array([0.50, -0.22])
+    gap = np.linalg.norm(middle - c)
+    dirs = [(g - c) / np.linalg.norm(g - c) for g, _ in goals]
+    assert [d for _, d in goals] == [0.08] * 4 + [0.04] * 4
+    assert all(np.linalg.norm(g - c) == pytest.approx(gap) for g, _ in goals)  # all as far as the middle
+    assert np.allclose(goals[0][0], middle) and np.allclose(dirs[1], (robot - c) / np.linalg.norm(robot - c))
+    u = (middle - c) / gap
+    assert [float(np.arccos(np.clip(d @ u, -1, 1))) for d in dirs[2:4]] == pytest.approx([0.7, 0.7])
+    assert np.cross(u, dirs[2]) > 0 > np.cross(u, dirs[3])
