@@ -9,8 +9,10 @@
 2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
    attempts that moved the robot, not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
-   above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); the
-   most free-standing first (largest horizontal gap to its nearest neighbour). A failed object
+   above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); of
+   those clear of every neighbour by ``run.big_first_gap``, the biggest first (bin packing: large
+   ones fill the floor), then the rest, most free-standing first (largest horizontal gap to its
+   nearest neighbour). A failed object
    waits while others are tried. An attempt that fails before the robot moves (no grasp clears
    the neighbours, none reachable, no plan) says as much about the scene as about the object: it
    counts against ``run.max_dry_attempts`` only while the scene stays as it is, and the object is
@@ -109,10 +111,10 @@ class RunConfig:
     place_clearance: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "the carried object's lowest point above the bin's rim at release"))
     place_wall_gap: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)"))
     place_planner: Literal["heightmap", "centre"] = field(default="heightmap", metadata=spec(doc="where a carried object goes in the bin: heightmap: deepest first, then into a corner, over the twin's height map of the bin (app.place); centre: the middle first, then the sides and corners, over the rim"))
-    place_corner_weight: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "heightmap: m of rest height one metre of footprint distance from the nearest walls (along x plus along y) costs"))
-    place_from_back: bool = field(default=True, metadata=spec(doc="heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner"))
     place_top_weight: float = field(default=1.0, metadata=spec("", 0.0, 100.0, "heightmap: m of cost per metre the placed object's top would stand above the rim (the pile later objects come down on)"))
     place_centre_limit: float = field(default=0.04, metadata=spec("m", 0.0, 1.0, "heightmap: a place whose object's centre would rest more than this above the rim is taken only where nothing else fits (out of the bin's volume)"))
+    place_corner_weight: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "heightmap: m of rest height one metre of footprint distance from the nearest walls (along x plus along y) costs"))
+    place_from_back: bool = field(default=True, metadata=spec(doc="heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner"))
     topple_above: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "heightmap: an object that would stand more than this above the bin's rim is also offered pushed over after its release (put down standing, pushed at the fingers along the closing axis, it tips over and lies); 0: never"))
     place_cell: float = field(default=0.015, metadata=spec("m", 0.002, 0.05, "heightmap: cell size of the bin's height map"))
     max_extra_lift: float = field(default=0.15, metadata=spec("m", 0.0, 0.5, "when the lifted object still meets something in the twin, it is lifted up to this much higher (in two tries) before the transfer"))
@@ -128,6 +130,8 @@ class RunConfig:
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes it this far toward the workspace's middle, once per object, and it is tried again (0: never)"))
+    big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
+    drop_mass_factor: float = field(default=3.0, metadata=spec("", 1.0, 100.0, "after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)"))
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
     push_min_offset: float = field(default=0.1, metadata=spec("m", 0.0, 1.0, "objects whose centre lies nearer the workspace's middle than this are not pushed (a push would not bring them within reach)"))
 
@@ -161,6 +165,7 @@ class Track:
     dry: int = 0  # attempts that failed before the robot moved, in the scene ``dry_scene``
     dry_scene: int = -1  # the scene (Runner.sequence: executed attempts so far) of those
     pushed: bool = False  # pushed toward the middle once (run.push_distance)
+    heavier: float = 1.0  # the twin's mass guess is raised by this after drops (run.drop_mass_factor)
     placed: bool = False
     gone: bool = False
     object_id: str | None = None  # its current perception (twin body name), if registered
@@ -226,6 +231,7 @@ class Runner:
         self.bodies: dict[str, tuple] = {}  # object id -> (TwinBody, mesh bounds (2, 3))
         self.body_from: dict[str, str] = {}  # object id -> the earlier object whose body it reuses
         self.refined: set[Path] = set()  # URDFs of bodies decomposed again (finer) for a grasp
+        self.weighed: dict[str, float] = {}  # twin body -> the factor its mass was raised by (Track.heavier)
         w = config.world
         self._middle = np.array([np.mean(w.workspace_x), np.mean(w.workspace_y)])  # where pushes go
         self.frame_cost_ms: dict[str, dict] = {}  # per object id: its share of perception and bodies
@@ -426,13 +432,18 @@ class Runner:
     def candidates(self) -> list[Track]:
         out = [t for t in self.tracks if self._has_attempts_left(t)
                and (t.object_id, self.sequence) not in self.attempted]
-        base = self.world.arm.T_world_base[:2, 3]
 
         def key(t: Track):
             if t.object_id is None:
-                return (True, True, 0.0)
-            # free-standing objects first: grasps meet fewer neighbours, and taking them frees space
-            return (False, self._blocked(t.object_id), -round(self._clearance(t.object_id), 2))
+                return (True, True, True, 0.0)
+            # free-standing objects first: grasps meet fewer neighbours, and taking them frees space;
+            # of those clear of every neighbour by run.big_first_gap, the biggest first (they fill
+            # the bin's floor, lying, before the small ones that fit in the gaps and on top)
+            gap = self._clearance(t.object_id)
+            if self.rc.big_first_gap > 0 and gap >= self.rc.big_first_gap:
+                return (False, self._blocked(t.object_id), False,
+                        -float(np.prod(self.perceived[t.object_id].registered.mesh.extents)))
+            return (False, self._blocked(t.object_id), True, -round(gap, 2))
         return sorted(out, key=key)
 
     def _clearance(self, oid: str) -> float:
@@ -489,6 +500,19 @@ class Runner:
         return (f"decomposed again at CoACD threshold {self.config.bodies.refine_threshold:g}: {body.n_convex} -> "
                 f"{new.n_convex} convex parts ({ms:.0f} ms)")
 
+    def _weigh(self, oid: str, factor: float) -> None:
+        """Raise the twin body's mass (and inertia) to ``factor`` times its guess (density), once
+        per body: the physics trial of the next grasps asks for a firmer hold."""
+        done = self.weighed.get(oid, 1.0)
+        if oid not in self.twin or factor == done:
+            return
+        body = self.twin.body_id(oid)
+        mass, inertia = (lambda d: (d[0], d[2]))(self.twin.client.getDynamicsInfo(body, -1))
+        k = factor / done
+        self.twin.client.changeDynamics(body, -1, mass=mass * k, localInertiaDiagonal=[v * k for v in inertia])
+        self.weighed[oid] = factor
+        self.rec.event("twin", "heavier", object=oid, factor=factor, mass_kg=mass * k)
+
     def attempt(self, track: Track) -> AttemptResult:
         oid = track.object_id
         self._clear_bin_beliefs()
@@ -502,6 +526,7 @@ class Runner:
         name, sampler_fn, scfg = (self.config.grasping.sampler, SAMPLERS[self.config.grasping.sampler],
                                   getattr(self.config.grasping, self.config.grasping.sampler))
         mesh = self.perceived[oid].registered.mesh
+        self._weigh(oid, track.heavier)
         # the physics state the attempt starts from: replay --verify re-executes the steps from it.
         # The world goes on from it reloaded (not with its own contact history, which the saved
         # state lacks), as the replay does, so the attempt is a function of what was saved.
@@ -520,6 +545,8 @@ class Runner:
             res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
         if any(st.name == "push_aside" for st in res.steps):
             track.pushed = True
+        if res.picked and res.reason.startswith("dropped during") and self.rc.drop_mass_factor > 1:
+            track.heavier *= self.rc.drop_mass_factor  # it fell from the hand: heavier than the twin thought
         for k, v in res.timings_ms.items():
             self._stage(k, v)
         if not res.steps:

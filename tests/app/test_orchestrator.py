@@ -363,6 +363,36 @@ def test_where_the_hand_cannot_get_behind_an_object_it_drags_it_pressing_on_its_
     assert np.linalg.norm(middle - after[:2]) < np.linalg.norm(middle - before[:2]) - 0.03, (before, after)
 
 
+def test_after_an_object_fell_from_the_hand_its_next_trials_weigh_it_heavier(tmp_path, monkeypatch):
+    """The first attempt reports a drop during the lift (made so here, without moving): the runner
+    raises the twin's mass guess for that object by run.drop_mass_factor, and the physics trial of
+    its next grasps runs with the heavier body."""
+    import app.orchestrator
+    from app.pick import AttemptResult
+    from grasping.validation import GraspValidator
+    real, masses = app.orchestrator.attempt, []
+
+    def first_drops(world, twin, oid, **kw):
+        if not masses:
+            masses.append(twin.client.getDynamicsInfo(twin.body_id(oid), -1)[0])
+            return AttemptResult(picked=True, reason="dropped during the lift (made so by the test)")
+        return real(world, twin, oid, **kw)
+    monkeypatch.setattr(app.orchestrator, "attempt", first_drops)
+    plain = GraspValidator._physics
+
+    def weighed(self, r, twin, target):
+        masses.append(twin.client.getDynamicsInfo(twin.body_id(target), -1)[0])
+        return plain(self, r, twin, target)
+    monkeypatch.setattr(GraspValidator, "_physics", weighed)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "run.drop_mass_factor=3"]) == 0
+    assert len(masses) > 1 and masses[1] == pytest.approx(3 * masses[0], rel=0.2), masses  # a new body, as heavy
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert any(e["event"] == "heavier" and e["factor"] == 3 for e in events)
+    assert SessionReader(out).summary()["truth_successes"] == 1
+
+
 def test_bad_input_is_one_clear_error(tmp_path, capsys):
     assert main(["run", "--objects", str(tmp_path / "none"), "--out", str(tmp_path / "s")]) == 2
     assert "not a folder" in capsys.readouterr().err
@@ -432,3 +462,21 @@ def test_an_object_seen_in_the_bin_is_no_target():
     objs = [at(bin_centre + [0.1, 0.05, 0.08]), at([0.45, -0.05, scene.table_height + 0.05]),
             at(bin_centre + [0.0, 0.0, 0.08], ok=False), at(bin_centre + [0.0, 0.0, 0.5])]
     assert lying_in_bin(objs, scene) == {0}
+
+
+def test_of_the_objects_clear_of_their_neighbours_the_biggest_is_taken_first():
+    """Bin packing: among targets clear of every neighbour by run.big_first_gap the biggest
+    (bounding box) goes first, to lie on the bin's floor; then the rest, most free-standing first."""
+    from types import SimpleNamespace
+    from app.orchestrator import RunConfig, Runner, Track
+    sizes = {"small": (0.06, 0.06, 0.06), "big": (0.2, 0.16, 0.07), "mid": (0.1, 0.1, 0.1), "boxed": (0.3, 0.3, 0.3)}
+    gaps = {"small": 0.2, "big": 0.05, "mid": 0.1, "boxed": 0.01}
+    r = object.__new__(Runner)
+    r.rc, r.sequence, r.attempted = RunConfig(), 0, set()
+    r.tracks = [Track(i, np.zeros(2), object_id=n) for i, n in enumerate(sizes)]
+    r.perceived = {n: SimpleNamespace(registered=SimpleNamespace(mesh=SimpleNamespace(extents=np.array(e))))
+                   for n, e in sizes.items()}
+    r._blocked, r._clearance = (lambda oid: False), (lambda oid: gaps[oid])
+    assert [t.object_id for t in r.candidates()] == ["big", "mid", "small", "boxed"]
+    r.rc = RunConfig(big_first_gap=0.0)
+    assert [t.object_id for t in r.candidates()] == ["small", "mid", "big", "boxed"]
