@@ -545,7 +545,8 @@ class Runner:
             res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
         if any(st.name == "push_aside" for st in res.steps):
             track.pushed = True
-        if res.picked and res.reason.startswith("dropped during") and self.rc.drop_mass_factor > 1:
+        fell = res.reason.startswith(("dropped during the lift", "dropped during the transfer"))
+        if fell and self.rc.drop_mass_factor > 1:
             track.heavier *= self.rc.drop_mass_factor  # it fell from the hand: heavier than the twin thought
         for k, v in res.timings_ms.items():
             self._stage(k, v)

@@ -375,7 +375,7 @@ def test_after_an_object_fell_from_the_hand_its_next_trials_weigh_it_heavier(tmp
     def first_drops(world, twin, oid, **kw):
         if not masses:
             masses.append(twin.client.getDynamicsInfo(twin.body_id(oid), -1)[0])
-            return AttemptResult(picked=True, reason="dropped during the lift (made so by the test)")
+            return AttemptResult(picked=False, reason="dropped during the lift")  # as attempt() has it
         return real(world, twin, oid, **kw)
     monkeypatch.setattr(app.orchestrator, "attempt", first_drops)
     plain = GraspValidator._physics
