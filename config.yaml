@@ -406,10 +406,11 @@ run:
   bin_drop_pixels: 1500           # px, after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)
   fell_out_tolerance: 0.3         # after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised
   blocked_overlap: 0.01           # m, an object is blocked when another body's bottom lies above its top less this, their footprints overlapping
-  push_distance: 0.08            # m, where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes it this far toward the workspace's middle, once per object, and it is tried again (0: never)
+  push_distance: 0.08            # m, where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)
   big_first_gap: 0.03            # m, targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)
   drop_mass_factor: 3.0          # after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)
   drag_press: 0.01               # m, where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)
+  max_pushes: 2                  # pushes (or drags) per object at most: one may not bring it far enough
   push_min_offset: 0.1           # m, objects whose centre lies nearer the workspace's middle than this are not pushed
 
 sandbox:

@@ -129,10 +129,11 @@ class RunConfig:
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
-    push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes it this far toward the workspace's middle, once per object, and it is tried again (0: never)"))
+    push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
     big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
     drop_mass_factor: float = field(default=3.0, metadata=spec("", 1.0, 100.0, "after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)"))
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
+    max_pushes: int = field(default=2, metadata=spec("", 0, 10, "pushes (or drags) per object at most: one may not bring it far enough"))
     push_min_offset: float = field(default=0.1, metadata=spec("m", 0.0, 1.0, "objects whose centre lies nearer the workspace's middle than this are not pushed (a push would not bring them within reach)"))
 
 
@@ -164,7 +165,7 @@ class Track:
     executed: int = 0  # attempts that moved the robot
     dry: int = 0  # attempts that failed before the robot moved, in the scene ``dry_scene``
     dry_scene: int = -1  # the scene (Runner.sequence: executed attempts so far) of those
-    pushed: bool = False  # pushed toward the middle once (run.push_distance)
+    pushed: int = 0  # times pushed toward the middle (run.push_distance, at most run.max_pushes)
     heavier: float = 1.0  # the twin's mass guess is raised by this after drops (run.drop_mass_factor)
     placed: bool = False
     gone: bool = False
@@ -538,13 +539,14 @@ class Runner:
                           execution_config=self.exec_cfg, rng=self.rng, progress=self.progress,
                           # only where it can help: the check for hidden grasps meshes the target exactly
                           refine=(lambda: self._refine(oid)) if self._can_refine(oid) else None,
-                          push_toward=None if track.pushed or not self.rc.push_distance else self._middle)
+                          push_toward=(None if track.pushed >= self.rc.max_pushes or not self.rc.push_distance
+                                       else self._middle))
         except KeyboardInterrupt:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it
             res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
         if any(st.name == "push_aside" for st in res.steps):
-            track.pushed = True
+            track.pushed += 1
         fell = res.reason.startswith(("dropped during the lift", "dropped during the transfer"))
         if fell and self.rc.drop_mass_factor > 1:
             track.heavier *= self.rc.drop_mass_factor  # it fell from the hand: heavier than the twin thought

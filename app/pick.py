@@ -402,7 +402,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         run(Step.arm("home", traj))
 
     def no_grasp(reason: str, blocked: bool) -> AttemptResult:
-        # the object may be out of reach or boxed in where it lies: push it toward the middle once
+        # the object may be out of reach or boxed in where it lies: push it toward the middle
         out.reason = reason
         if blocked and push_toward is not None and run_config.push_distance > 0:
             note = push_aside(world, twin, target, mesh_world, push_toward, planner=planner, validator=validator,
