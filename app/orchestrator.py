@@ -74,6 +74,7 @@ import numpy as np
 
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import AttemptResult, MotionPlanner, attempt
+from app.place import bin_view
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
 from app.stats import describe
 from grasping.gripper import GripperModel
@@ -111,6 +112,7 @@ class RunConfig:
     place_clearance: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "the carried object's lowest point above the bin's rim at release"))
     place_wall_gap: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)"))
     place_planner: Literal["heightmap", "centre"] = field(default="heightmap", metadata=spec(doc="where a carried object goes in the bin: heightmap: deepest first, then into a corner, over the twin's height map of the bin (app.place); centre: the middle first, then the sides and corners, over the rim"))
+    place_observed: bool = field(default=True, metadata=spec(doc="heightmap: where the camera sees into the bin (the last frame), the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled)"))
     place_top_weight: float = field(default=1.0, metadata=spec("", 0.0, 100.0, "heightmap: m of cost per metre the placed object's top would stand above the rim (the pile later objects come down on)"))
     place_centre_limit: float = field(default=0.04, metadata=spec("m", 0.0, 1.0, "heightmap: a place whose object's centre would rest more than this above the rim is taken only where nothing else fits (out of the bin's volume)"))
     place_corner_weight: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "heightmap: m of rest height one metre of footprint distance from the nearest walls (along x plus along y) costs"))
@@ -264,6 +266,7 @@ class Runner:
         self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
         self.rec.event("camera", "frame", frame=fid)
         self.frame, self.render, self.fid = frame, render, fid
+        self.twin.bin_view = bin_view(self.world.scene, frame.points_world()[0])  # what it sees of the bin
         return fid
 
     def perceive_all(self) -> None:

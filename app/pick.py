@@ -319,7 +319,8 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
         lo, hi = mesh.bounds[:, :2]
         if np.linalg.norm(np.clip(centre, lo, hi) - centre) <= radius:  # only what stands near the bin
             meshes.append(mesh)
-    bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap)
+    bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap,
+                   observed=twin.bin_view if run_config.place_observed else None)
     hand = _open_hand_points(validator.gripper)
     carried = surface_points(twin.collision_mesh(target).copy().apply_transform(twin.body_pose(target)))
     poses, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,

@@ -57,6 +57,8 @@ TCP_REACH = 0.05
 #: m of cost on a pose whose object's centre would rest more than ``centre_limit`` over the rim:
 #: taken only where nothing else fits
 OVER_LIMIT_COST = 1.0
+#: observed points a height-map cell needs for the camera's view to set its height
+OBSERVED_MIN_POINTS = 3
 #: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
 NMS_POOL = 300
 #: the hand's surface is sampled up to this far behind the TCP (m; what can come down on something)
@@ -83,8 +85,25 @@ def surface_points(mesh: trimesh.Trimesh, density: float = SAMPLE_DENSITY, minim
     return np.vstack([np.asarray(mesh.vertices), pts])
 
 
-def bin_map(scene, meshes_world, *, cell: float = 0.01, gap: float = 0.02, reach: float = MAP_REACH) -> BinMap:
-    """The bin's height maps (module notes) from the world-frame meshes of what stands there."""
+def bin_view(scene, points_world: np.ndarray, *, margin: float = 0.01, above: float = 0.4) -> np.ndarray:
+    """The points of a frame (world, (N, 3)) that lie over the bin's inner area, ``margin`` inside
+    its walls, from its floor up to ``above`` over its rim, in the bin frame: what the camera sees
+    of the bin's contents (:func:`bin_map`'s ``observed``)."""
+    p = transform_points(np.linalg.inv(scene.T_world_bin), np.asarray(points_world, float).reshape(-1, 3))
+    half = scene.bin_inner_extents[:2] / 2 - margin
+    keep = (np.all(np.abs(p[:, :2]) <= half, axis=1) & (p[:, 2] >= -0.005)
+            & (p[:, 2] <= scene.bin_inner_extents[2] + above))
+    return p[keep]
+
+
+def bin_map(scene, meshes_world, *, cell: float = 0.01, gap: float = 0.02, reach: float = MAP_REACH,
+            observed: np.ndarray | None = None, min_points: int = OBSERVED_MIN_POINTS) -> BinMap:
+    """The bin's height maps (module notes) from the world-frame meshes of what stands there.
+
+    ``observed`` (bin frame, :func:`bin_view`): where the camera saw at least ``min_points`` points
+    in a cell, its height is theirs (the 90th percentile: depth noise), not the meshes': the twin's
+    bodies in the bin stand where they were let go and dropped straight down onto convex parts,
+    higher than what settled there (a hammer predicted 20 cm up rests at 10)."""
     T_bin = scene.T_world_bin
     half = scene.bin_inner_extents[:2] / 2
     table = scene.table_height - T_bin[2, 3]  # the table top in the bin frame (below its floor)
@@ -106,6 +125,16 @@ def bin_map(scene, meshes_world, *, cell: float = 0.01, gap: float = 0.02, reach
         ij = np.round((p[:, :2] - origin) / cell).astype(int)
         ok = np.all((ij >= 0) & (ij < hand.shape), axis=1)
         np.maximum.at(hand, (ij[ok, 0], ij[ok, 1]), p[ok, 2])
+    if observed is not None and len(observed):
+        ij = np.round((observed[:, :2] - origin) / cell).astype(np.int64)
+        ok = np.all((ij >= 0) & (ij < hand.shape), axis=1)
+        key, z = ij[ok, 0] * hand.shape[1] + ij[ok, 1], observed[ok, 2]
+        order = np.lexsort((z, key))
+        key, z = key[order], z[order]
+        cells, start, count = np.unique(key, return_index=True, return_counts=True)
+        seen = count >= min_points
+        top = z[start + np.floor(0.9 * (count - 1)).astype(np.int64)]
+        hand.flat[cells[seen]] = top[seen]
     free = half - gap
     keep = (np.abs(X) <= free[0]) & (np.abs(Y) <= free[1])
     obj = np.where(keep, hand, np.inf)

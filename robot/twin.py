@@ -82,6 +82,9 @@ class Twin(Simulation):
         self._bodies: dict[str, _Entry] = {}
         self._observers: list[Callable[[str, str], None]] = []
         self._protected: set[str] = set()  # bodies a saved() block's state includes
+        #: (N, 3) bin-frame points of the bin's contents as the camera last saw them (app.place.bin_view),
+        #: or None: where it saw them, the bin's height map is theirs rather than the bodies'
+        self.bin_view: np.ndarray | None = None
 
     # ------------------------------------------------------------------ bodies
     @property

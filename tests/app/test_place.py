@@ -245,3 +245,28 @@ def test_a_centre_over_the_limit_is_taken_only_where_nothing_else_fits(scene):
     full = _layer(scene, (-hx, hx), (-hy, hy), rim + 0.02)
     poses, _ = place_poses(scene, bin_map(scene, [full]), T, pts, np.zeros((0, 3)), centre_limit=0.04, **kw)
     assert poses and _footprint(scene, poses[0], T, box)[:, 2].min() == pytest.approx(rim + 0.05, abs=0.002)
+
+
+def test_where_the_camera_sees_into_the_bin_the_map_is_what_it_sees(scene):
+    """A body the twin believes stands 10 cm tall in one half of the bin, where the camera sees
+    the floor, and a 5 cm pile it saw in the other half that the twin has no body for: the map
+    follows the view (the 90th percentile of a cell's points, noise and all); where it saw too
+    few points, the bodies."""
+    from app.place import bin_view
+    hx, hy = scene.bin_inner_extents[:2] / 2
+    believed = _layer(scene, (-hx, 0.0), (-hy, hy), 0.10)
+    rng = np.random.default_rng(0)
+    inner = (-hy + 0.01, hy - 0.01)
+    floor = np.c_[rng.uniform(-hx + 0.01, -0.05, 4000), rng.uniform(*inner, 4000), rng.normal(0.0, 0.001, 4000)]
+    pile = np.c_[rng.uniform(0.05, hx - 0.01, 4000), rng.uniform(*inner, 4000), rng.normal(0.05, 0.002, 4000)]
+    wall = np.c_[np.full(50, hx + 0.005), rng.uniform(-hy, hy, 50), rng.uniform(0.0, 0.12, 50)]  # its inner face
+    pts = np.vstack([floor, pile, wall])
+    seen = bin_view(scene, (scene.T_world_bin @ np.c_[pts, np.ones(len(pts))].T).T[:, :3])
+    assert len(seen) == len(floor) + len(pile)  # the wall's face is left out (1 cm in from it)
+    plain, viewed = bin_map(scene, [believed], cell=0.015), bin_map(scene, [believed], cell=0.015, observed=seen)
+    X = plain.origin[0] + plain.cell * np.arange(plain.obj.shape[0])
+    Y = plain.origin[1] + plain.cell * np.arange(plain.obj.shape[1])
+    at = lambda m, x, y: m.obj[np.argmin(np.abs(X - x)), np.argmin(np.abs(Y - y))]
+    assert at(plain, -0.1, 0.0) == pytest.approx(0.10, abs=0.002) and at(viewed, -0.1, 0.0) == pytest.approx(0, abs=0.005)
+    assert at(plain, 0.1, 0.0) < 0.01 and at(viewed, 0.1, 0.0) == pytest.approx(0.05, abs=0.005)
+    assert at(viewed, -0.02, 0.0) == pytest.approx(0.10, abs=0.002)  # not seen there: the body
