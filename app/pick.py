@@ -585,6 +585,10 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     return out
 
 
+#: m, a push may leave an object this far outside the calibrated workspace (perception looks 5 cm beyond it)
+PUSH_EDGE = 0.04
+
+
 @dataclass
 class PushPlan:
     """A push of an object along the table: the closed hand's TCP at the start (4, 4, world; the
@@ -694,8 +698,9 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         T_body = twin.body_pose(target).copy()
         T_body[:3, 3] += p.shift
         x, y = T_body[:2, 3]
-        if not (w.workspace_x[0] <= x <= w.workspace_x[1] and w.workspace_y[0] <= y <= w.workspace_y[1]):
-            whys.setdefault(f"{kind}: it would leave the workspace", None)  # the camera's part of the table
+        if not (w.workspace_x[0] - PUSH_EDGE <= x <= w.workspace_x[1] + PUSH_EDGE
+                and w.workspace_y[0] - PUSH_EDGE <= y <= w.workspace_y[1] + PUSH_EDGE):
+            whys.setdefault(f"{kind}: it would leave the workspace", None)  # where perception looks
             continue
         blocking = twin.meets(target, T_body)
         if blocking:
