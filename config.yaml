@@ -251,6 +251,7 @@ registration:
     min_points: 30                # fewer observed points is an error
   fragment_distance: 0.01         # m, an object whose observed points lie this close to a larger registered object's mesh ...
   fragment_fraction: 0.8          # ... at least this fraction of them, is a piece of it (a mask segmentation cut off): no twin body, no target (0: off)
+  occluded_gap: 0.1               # m, two objects of one colour whose observed points come this close, the line between them hidden behind something nearer the camera, are taken for one object cut in two by it (a hammer's head and handle either side of a drill): one twin body, both meshes (0: off)
 
 grasping:
   sampler: antipodal              # antipodal | centroid; antipodal: friction-cone pairs on the mesh (default); centroid: the paper's perturbations

@@ -154,6 +154,10 @@ class RegistrationConfig:
     fragment_fraction: float = field(default=0.8, metadata=spec(lo=0.0, hi=1.0, doc=(
         "... at least this fraction of them, is a piece of it (a mask segmentation cut off): no twin body, "
         "no target (0: off)")))
+    occluded_gap: float = field(default=0.1, metadata=spec("m", lo=0.0, hi=0.5, doc=(
+        "two objects of one colour whose observed points come this close, the line between them hidden "
+        "behind something nearer the camera, are taken for one object cut in two by it (a hammer's head and "
+        "handle either side of a drill): one twin body, both meshes (0: off)")))
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,12 @@ session record (objects/<id>/perception.json, mask.png, mesh_world.obj).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import trimesh
 
 from perception.depth import DEPTH
 from perception.frame import Frame
@@ -15,6 +17,7 @@ from perception.generation import GENERATORS, Observation
 from perception.generation.completion import surface_distance
 from perception.registration import REGISTRATION
 from perception.segmentation import SEGMENTERS
+from perception.transforms import invert, transform_points
 from perception.types import Detection, GeneratedMesh, RegisteredMesh
 
 STAGES = ("segmentation", "depth", "generation", "registration")
@@ -84,7 +87,87 @@ def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np
                                   segmentation_ms=seg_ms - load_ms, segmentation_info=seg_info)
                for d in seg.detections]
     mark_fragments(objects, config.registration.fragment_distance, config.registration.fragment_fraction)
+    join_occluded_pieces(objects, frame, config.registration.occluded_gap)
     return PerceptionResult(objects, seg.message, seg_ms)
+
+
+#: samples along the line between two pieces, and the share of them that must lie hidden
+OCCLUDED_SAMPLES, OCCLUDED_SHARE = 20, 0.8
+#: m, a sample lies hidden where the frame saw something at least this much nearer the camera
+OCCLUDED_MARGIN = 0.01
+
+
+def join_occluded_pieces(objects: list[PerceivedObject], frame: Frame, gap: float, *,
+                         max_points: int = 400) -> list[tuple[int, int]]:
+    """Join the objects that one nearer object cuts in two: two registered objects of one colour
+    (segmentation names both) whose observed points come within ``gap`` (m) of each other, the
+    straight line between those closest points lying hidden from the camera (at least
+    ``OCCLUDED_SHARE`` of its inner samples behind something seen ``OCCLUDED_MARGIN`` nearer) -- seen
+    free space between them would make them two. The smaller becomes a fragment of the larger (no
+    twin body), whose registered mesh takes both meshes and whose points both (what the hand lifts
+    by one lifts the other: a hammer's handle left in the twin as an obstacle on the table was swept
+    into a cracker box by the carried head). Returns the (fragment, host) pairs; ``gap`` 0: off."""
+    if gap <= 0:
+        return []
+    ok = [i for i, o in enumerate(objects) if o.ok and o.points is not None and len(o.points)
+          and o.detection.attributes.get("colour") is not None]
+    pixels = {i: int(objects[i].detection.mask.sum()) for i in ok}
+    T_cam_world = invert(frame.T_world_camera)
+    h, w = frame.depth.shape
+    joined: list[tuple[int, int]] = []
+    for i in sorted(ok, key=lambda k: pixels[k]):  # the smaller first, onto the larger
+        a = objects[i]
+        for j in sorted(ok, key=lambda k: -pixels[k]):
+            b = objects[j]
+            if j == i or pixels[j] < pixels[i] or b.fragment_of is not None or a.fragment_of is not None:
+                continue
+            if a.detection.attributes["colour"] != b.detection.attributes["colour"]:
+                continue
+            pa, pb = a.points[::max(1, len(a.points) // max_points)], b.points[::max(1, len(b.points) // max_points)]
+            d = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)
+            k = np.unravel_index(int(np.argmin(d)), d.shape)
+            if d[k] > gap or d[k] < 1e-6:
+                continue
+            step = pb[k[1]] - pa[k[0]]
+            if not _points_along(a.points, b.points, step):  # a handle pointing at its head, not two lying side by side
+                continue
+            t = np.linspace(0.0, 1.0, OCCLUDED_SAMPLES + 2)[1:-1]
+            line = transform_points(T_cam_world, pa[k[0]] + np.outer(t, pb[k[1]] - pa[k[0]]))
+            if np.any(line[:, 2] <= 0):
+                continue
+            u = np.floor(frame.K[0, 0] * line[:, 0] / line[:, 2] + frame.K[0, 2]).astype(int)
+            v = np.floor(frame.K[1, 1] * line[:, 1] / line[:, 2] + frame.K[1, 2]).astype(int)
+            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            seen = np.where(inside, frame.depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0.0)
+            hidden = inside & (seen > 0) & (seen < line[:, 2] - OCCLUDED_MARGIN)
+            if hidden.mean() < OCCLUDED_SHARE:
+                continue
+            b.registered = dataclasses.replace(
+                b.registered, mesh=trimesh.util.concatenate([b.registered.mesh, a.registered.mesh]))
+            b.points = np.vstack([b.points, a.points])
+            a.fragment_of = j
+            a.reason = (f"a fragment of the frame's object {j}: of one colour, {1000 * d[k]:.0f} mm from it, "
+                        f"the line between them hidden behind something nearer")
+            joined.append((i, j))
+            break
+    return joined
+
+
+def _points_along(pa: np.ndarray, pb: np.ndarray, step: np.ndarray, elongation: float = 2.0,
+                  max_angle_deg: float = 30.0) -> bool:
+    """Whether the more elongated of two point sets (its horizontal extents' ratio at least
+    ``elongation``) points along ``step`` (within ``max_angle_deg``, horizontally)."""
+    best = None
+    for p in (pa, pb):
+        q = p[:, :2] - p[:, :2].mean(axis=0)
+        w, U = np.linalg.eigh(q.T @ q / max(len(q), 1))
+        ratio = np.sqrt(max(w[1], 0.0) / max(w[0], 1e-12))
+        if best is None or ratio > best[0]:
+            best = (ratio, U[:, 1])
+    s = np.asarray(step, float)[:2]
+    if best[0] < elongation or np.linalg.norm(s) < 1e-9:
+        return False
+    return abs(float(best[1] @ s)) / float(np.linalg.norm(s)) >= np.cos(np.deg2rad(max_angle_deg))
 
 
 def mark_fragments(objects: list[PerceivedObject], distance: float, fraction: float) -> list[int]:

@@ -145,3 +145,42 @@ def test_a_piece_segmentation_cut_off_an_object_is_marked_a_fragment_of_it():
     for o in objs:
         o.fragment_of = None
     assert mark_fragments(objs, 0.01, 0.0) == []
+
+
+def test_two_pieces_of_one_colour_either_side_of_a_nearer_object_are_one():
+    """A brown handle (a bar along x) and a brown head 8 cm beyond its end, a drill standing in
+    front of the gap: one object, the head a fragment of the handle, whose mesh and points take
+    the head's. Seen table between them, another colour, or the bar lying across the line: two."""
+    import trimesh
+    from app.perceive import join_occluded_pieces
+    from perception.frame import Frame
+    K = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
+    T = np.eye(4)  # the camera at the origin looking along +z; the "table" at z = 1.2 m
+
+    def scene(occluded=True, colours=("brown", "brown"), bar_along_x=True):
+        depth = np.full((240, 320), 1.2, np.float32)
+        rng = np.random.default_rng(0)
+        if bar_along_x:
+            bar = np.c_[rng.uniform(-0.16, -0.04, 300), rng.uniform(-0.01, 0.01, 300), np.full(300, 1.0)]
+        else:
+            bar = np.c_[rng.uniform(-0.06, -0.04, 300), rng.uniform(-0.06, 0.06, 300), np.full(300, 1.0)]
+        head = np.c_[rng.uniform(0.04, 0.07, 100), rng.uniform(-0.02, 0.02, 100), np.full(100, 1.0)]
+        if occluded:
+            depth[:, 140:181] = 0.8  # the drill, nearer, over the gap (x -0.032 .. 0.034 at z = 1)
+        frame = Frame(np.zeros((240, 320, 3), np.uint8), depth, K, T, "000")
+        objs = []
+        for pts, px, c in ((bar, 3000, colours[0]), (head, 800, colours[1])):
+            o = _perceived(pts, px, trimesh.creation.box([0.02, 0.02, 0.02]).apply_translation(pts.mean(axis=0)))
+            o.detection.attributes["colour"] = c
+            objs.append(o)
+        return frame, objs
+
+    frame, objs = scene()
+    assert join_occluded_pieces(objs, frame, 0.1) == [(1, 0)]
+    assert objs[1].fragment_of == 0 and not objs[1].ok and "hidden behind something nearer" in objs[1].reason
+    assert len(objs[0].points) == 400 and len(objs[0].registered.mesh.faces) == 24  # both boxes
+    for kw in ({"occluded": False}, {"colours": ("brown", "yellow")}, {"bar_along_x": False}):
+        frame, objs = scene(**kw)
+        assert join_occluded_pieces(objs, frame, 0.1) == [] and objs[1].ok, kw
+    frame, objs = scene()
+    assert join_occluded_pieces(objs, frame, 0.05) == [] and join_occluded_pieces(objs, frame, 0.0) == []
