@@ -292,6 +292,7 @@ grasping:
     ik_position_tolerance: 0.005  # m, largest FK position residual accepted
     ik_rotation_tolerance_deg: 2.0 # deg, largest FK rotation residual accepted
     ik_iterations: 80             # damped-least-squares iterations from a distant seed (from the previous state: a quarter)
+    short_standoff: 0.04          # m, where no IK reaches a grasp's pre-grasp, it is tried this far back along the approach instead (a tilted approach at the edge of the reach: its pre-grasp lies further out than the grasp); 0: never
     ik_restarts: 4                # random seeds tried for the pre-grasp after the home configuration
     max_joint_jump_deg: 30.0      # deg, largest joint change between consecutive approach or lift states
     physics_trials: 24            # physics trials at most per validation, in score order

@@ -11,7 +11,8 @@ Checks (in this order; a candidate stops at its first failure and the later chec
 2. **reachable** (batched damped-least-squares IK on :class:`robot.kinematics.RobotKinematics`,
    all candidates at once, and :class:`robot.collision.RobotCollisionModel`) -- IK within the
    joint limits with an FK residual <= ``ik_position_tolerance`` and ``ik_rotation_tolerance_deg``
-   for the pre-grasp (seeded from home, then ``ik_restarts`` random seeds), for each TCP pose of
+   for the pre-grasp (seeded from home, then ``ik_restarts`` random seeds; where none reaches it,
+   the same ``short_standoff`` back along the approach instead), for each TCP pose of
    the straight approach from the pre-grasp to the grasp (every ``approach_step``, each seeded
    from the previous) and for each pose of the straight lift (``lift_height`` up); no joint may
    jump more than ``max_joint_jump_deg`` between consecutive states (an IK branch switch would not
@@ -100,6 +101,7 @@ class ValidationConfig:
     ik_position_tolerance: float = field(default=0.005, metadata=_spec("m", 1e-5, 0.05, "largest FK position residual accepted"))
     ik_rotation_tolerance_deg: float = field(default=2.0, metadata=_spec("deg", 0.01, 20.0, "largest FK rotation residual accepted"))
     ik_iterations: int = field(default=80, metadata=_spec("", 1, 1000, "damped-least-squares iterations from a distant seed (from the previous state: a quarter)"))
+    short_standoff: float = field(default=0.04, metadata=_spec("m", 0.0, 0.5, "where no IK reaches a grasp's pre-grasp, it is tried this far back along the approach instead (a tilted approach at the edge of the reach: its pre-grasp lies further out than the grasp); 0: never"))
     ik_restarts: int = field(default=4, metadata=_spec("", 0, 100, "random seeds tried for the pre-grasp after the home configuration"))
     max_joint_jump_deg: float = field(default=30.0, metadata=_spec("deg", 1.0, 360.0, "largest joint change between consecutive approach or lift states"))
     physics_trials: int = field(default=24, metadata=_spec("", 0, 1000, "physics trials at most per validation, in score order"))
@@ -370,15 +372,17 @@ class GraspValidator:
         r.checks["collision"] = True
 
     # ------------------------------------------------------------------ 2. reachability
+    def _line(self, T0: np.ndarray, T1: np.ndarray) -> np.ndarray:
+        """TCP poses from ``T0`` to ``T1`` (same orientation) every ``approach_step``."""
+        k = max(1, int(math.ceil(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / self.config.approach_step)))
+        out = np.repeat(T0[None], k + 1, axis=0)
+        out[:, :3, 3] = T0[:3, 3] + np.linspace(0, 1, k + 1)[:, None] * (T1[:3, 3] - T0[:3, 3])
+        return out
+
     def _poses(self, r: GraspResult) -> tuple[np.ndarray, np.ndarray]:
         """TCP poses of the approach (pre-grasp -> grasp) and of the lift (grasp -> lift)."""
-        cfg, g = self.config, r.grasp
-        def line(T0, T1):
-            k = max(1, int(math.ceil(np.linalg.norm(T1[:3, 3] - T0[:3, 3]) / cfg.approach_step)))
-            out = np.repeat(T0[None], k + 1, axis=0)
-            out[:, :3, 3] = T0[:3, 3] + np.linspace(0, 1, k + 1)[:, None] * (T1[:3, 3] - T0[:3, 3])
-            return out
-        return line(g.pregrasp(), g.T_world_tcp), line(g.T_world_tcp, g.lift(cfg.lift_height))
+        g = r.grasp
+        return self._line(g.pregrasp(), g.T_world_tcp), self._line(g.T_world_tcp, g.lift(self.config.lift_height))
 
     def _reachability(self, results: list[GraspResult], env: CollisionScene, full: CollisionScene,
                       target: str) -> None:
@@ -402,6 +406,24 @@ class GraspValidator:
             q2, pe2, re2 = ik.solve(T_pre[miss], rng.uniform(lo, hi, (len(miss), len(lo))), cfg.ik_iterations)
             better = pe2 + ROT_WEIGHT * re2 < pe[miss] + ROT_WEIGHT * re[miss]
             Q[miss[better]], pe[miss[better]], re[miss[better]] = q2[better], pe2[better], re2[better]
+        miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
+        if len(miss) and 0 < cfg.short_standoff < min(results[i].grasp.approach_offset for i in miss):
+            # near the edge of the reach a tilted approach's pre-grasp lies further out than the grasp:
+            # come in from closer (the approach line is checked for collisions as any other)
+            T_short = np.array([results[i].grasp.pregrasp(cfg.short_standoff) for i in miss])
+            q2, pe2, re2 = ik.solve(T_short, np.repeat(self.spec.home[None], len(miss), axis=0), cfg.ik_iterations)
+            for _ in range(cfg.ik_restarts):
+                bad = np.flatnonzero((pe2 > pos_tol) | (re2 > rot_tol))
+                if not len(bad):
+                    break
+                q3, pe3, re3 = ik.solve(T_short[bad], rng.uniform(lo, hi, (len(bad), len(lo))), cfg.ik_iterations)
+                better = pe3 + ROT_WEIGHT * re3 < pe2[bad] + ROT_WEIGHT * re2[bad]
+                q2[bad[better]], pe2[bad[better]], re2[bad[better]] = q3[better], pe3[better], re3[better]
+            for k, i in enumerate(miss):
+                if pe2[k] <= pos_tol and re2[k] <= rot_tol:
+                    Q[i], pe[i], re[i] = q2[k], pe2[k], re2[k]
+                    paths[i] = (self._line(T_short[k], results[i].grasp.T_world_tcp), paths[i][1])
+                    results[i].info["standoff"] = cfg.short_standoff
         alive = []
         for i, r in enumerate(results):
             r.info["ik_pregrasp"] = {"position_error": float(pe[i]), "rotation_error_deg": math.degrees(re[i])}

@@ -2,6 +2,7 @@
 its reasons, the batched IK, and that the twin is put back after the physics trials."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -274,3 +275,23 @@ def test_grasps_hidden_by_the_decomposition_are_told_from_grasps_the_mesh_refuse
         assert validator.hidden_by_decomposition([r], mesh, "dumbbell") == []
     finally:
         twin.remove_body("dumbbell")
+
+
+def test_a_pre_grasp_out_of_reach_is_tried_closer_along_the_approach(twin, can, validator):
+    """A grasp 0.5 m out, its approach tilted 40 deg back toward the robot (the hand comes from
+    beyond): its pre-grasp 10 cm back lies further out and higher, beyond the arm's reach, the
+    one 5 cm back does not; the approach is validated from there. With the fallback off it fails."""
+    tilt = np.radians(40.0)
+    a = np.array([-np.sin(tilt), 0.0, -np.cos(tilt)])
+    y = np.array([0.0, 1.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = np.c_[np.cross(y, a), y, a]
+    T[:3, 3] = [0.5, 0.0, twin.scene.table_height + 0.04]
+    g = _grasp(T)
+    (r,) = validator.validate([g], twin, can[0], physics=False)
+    assert r.checks["reachable"] and r.info["standoff"] == pytest.approx(0.04), r.reason
+    pre = validator.ik.tcp(r.q_pregrasp[None])[0]
+    assert np.linalg.norm(pre[:3, 3] - g.pregrasp(0.04)[:3, 3]) < 0.005
+    strict = GraspValidator.for_twin(twin, dataclasses.replace(CONFIG, short_standoff=0.0))
+    (r,) = strict.validate([g], twin, can[0], physics=False)
+    assert not r.checks["reachable"] and r.reason.startswith("no IK for pre-grasp")
