@@ -626,14 +626,17 @@ class Runner:
                   reason=res.reason, truth_in_bin=truth_placed)
 
     def _bin_change(self) -> int:
-        """Largest connected depth change inside the bin's inner volume (what the camera sees of
-        it) between the frame before the attempt and the current one, px."""
+        """Largest connected depth change inside the bin's inner volume (where the current frame
+        sees into it) between the frame before the attempt and the current one, px."""
         before = self.reference[0]
         sc = self.world.scene
         inner = sc.bin_inner_extents
         box = np.array([[-inner[0] / 2, -inner[1] / 2, 0.005], [inner[0] / 2, inner[1] / 2, inner[2] + 0.05]])
+        # where the after frame sees into the bin: an object fallen in front of it hides its inside
+        # (the before frame's view of it changes) without anything having come to lie there
         change = changed_region(before.depth, self.frame.depth, self.frame.K, self.frame.T_world_camera, box,
-                                threshold=self.rc.change_threshold, T_box_world=np.linalg.inv(sc.T_world_bin))
+                                threshold=self.rc.change_threshold, T_box_world=np.linalg.inv(sc.T_world_bin),
+                                after_only=True)
         return change.largest_blob
 
     def _to_bin(self, oid: str, res: AttemptResult) -> None:

@@ -43,7 +43,8 @@ def _in_workspace(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, 
 
 def changed_region(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray,
                    workspace: np.ndarray, *, threshold: float = 0.015, ignore: np.ndarray | None = None,
-                   ignore_grow_px: int = 10, open_px: int = 3, T_box_world: np.ndarray | None = None) -> Change:
+                   ignore_grow_px: int = 10, open_px: int = 3, T_box_world: np.ndarray | None = None,
+                   after_only: bool = False) -> Change:
     """Pixels whose depth moved by more than ``threshold`` (m) where either frame sees the workspace.
 
     Parameters
@@ -54,6 +55,8 @@ def changed_region(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndar
         world frame, or in the frame ``T_box_world`` (4, 4) maps the world into (e.g. the bin's)
     ignore : (H, W) bool, pixels not counted (e.g. the picked object's mask), grown by ``ignore_grow_px``
     open_px : morphological opening removing isolated changes (noise) before counting
+    after_only : count only pixels where the after frame sees the workspace (what came to lie in
+        it; a fall in front of the bin hides its inside without anything arriving there)
 
     Returns
     -------
@@ -62,8 +65,9 @@ def changed_region(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndar
     a, b = np.asarray(depth_before, np.float32), np.asarray(depth_after, np.float32)
     if a.shape != b.shape:
         raise ValueError(f"depth images differ in shape: {a.shape} vs {b.shape}")
-    region = (_in_workspace(a, K, T_world_camera, workspace, T_box_world)
-              | _in_workspace(b, K, T_world_camera, workspace, T_box_world))
+    region = _in_workspace(b, K, T_world_camera, workspace, T_box_world)
+    if not after_only:
+        region |= _in_workspace(a, K, T_world_camera, workspace, T_box_world)
     both = (a > 0) & (b > 0)
     moved = region & both & (np.abs(a - b) > threshold)
     if ignore is not None:

@@ -51,3 +51,16 @@ def test_changes_outside_the_workspace_do_not_count():
     left = np.array([[-1.0, -1.0, 0.01], [-0.1, 1.0, 0.5]])
     assert changed_region(a, b, K, T, WORKSPACE).largest_blob > 0
     assert changed_region(a, b, K, T, left).largest_blob == 0
+
+
+def test_after_only_counts_what_came_to_lie_in_the_workspace_not_what_hides_it():
+    """Something passing in front (nearer than the workspace's top) hides what the before frame
+    saw in it: a change where either frame sees the workspace, none where only the after frame
+    must; an object that came to lie inside counts either way."""
+    rng = np.random.default_rng(3)
+    a = table_scene(rng, [(20, 20, 50, 50, 0.1), (90, 40, 120, 80, 0.05)])  # a low box inside
+    hidden = table_scene(rng, [(20, 20, 50, 50, 0.1), (90, 40, 120, 80, 0.7)])  # something 0.7 m up over it
+    arrived = table_scene(rng, [(20, 20, 50, 50, 0.1), (90, 40, 120, 80, 0.2)])
+    assert changed_region(a, hidden, K, T, WORKSPACE).largest_blob >= 1000
+    assert changed_region(a, hidden, K, T, WORKSPACE, after_only=True).largest_blob == 0
+    assert changed_region(a, arrived, K, T, WORKSPACE, after_only=True).largest_blob >= 1000
