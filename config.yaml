@@ -413,7 +413,7 @@ run:
   big_first_gap: 0.03            # m, targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)
   drop_mass_factor: 3.0          # after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)
   drag_press: 0.01               # m, where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)
-  max_pushes: 2                  # pushes (or drags) per object at most: one may not bring it far enough
+  max_pushes: 3                  # pushes (or drags) per object at most: one may not bring it far enough
   push_min_offset: 0.1           # m, objects whose centre lies nearer the workspace's middle than this are not pushed
 
 sandbox:

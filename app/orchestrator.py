@@ -135,7 +135,7 @@ class RunConfig:
     big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
     drop_mass_factor: float = field(default=3.0, metadata=spec("", 1.0, 100.0, "after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)"))
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
-    max_pushes: int = field(default=2, metadata=spec("", 0, 10, "pushes (or drags) per object at most: one may not bring it far enough"))
+    max_pushes: int = field(default=3, metadata=spec("", 0, 10, "pushes (or drags) per object at most: one may not bring it far enough"))
     push_min_offset: float = field(default=0.1, metadata=spec("m", 0.0, 1.0, "objects whose centre lies nearer the workspace's middle than this are not pushed (a push would not bring them within reach)"))
 
 
