@@ -104,7 +104,9 @@ def join_occluded_pieces(objects: list[PerceivedObject], frame: Frame, gap: floa
     straight line between those closest points lying hidden from the camera (at least
     ``OCCLUDED_SHARE`` of its inner samples behind something seen ``OCCLUDED_MARGIN`` nearer) -- seen
     free space between them would make them two. The smaller becomes a fragment of the larger (no
-    twin body), whose registered mesh takes both meshes and whose points both (what the hand lifts
+    twin body), whose registered mesh becomes one of both meshes and the hidden part between them
+    (the hull of their ends, :func:`_bridge`: grasps across the gap had closed on the hidden handle)
+    and whose points both (what the hand lifts
     by one lifts the other: a hammer's handle left in the twin as an obstacle on the table was swept
     into a cracker box by the carried head). Returns the (fragment, host) pairs; ``gap`` 0: off."""
     if gap <= 0:
@@ -142,8 +144,9 @@ def join_occluded_pieces(objects: list[PerceivedObject], frame: Frame, gap: floa
             hidden = inside & (seen > 0) & (seen < line[:, 2] - OCCLUDED_MARGIN)
             if hidden.mean() < OCCLUDED_SHARE:
                 continue
-            b.registered = dataclasses.replace(
-                b.registered, mesh=trimesh.util.concatenate([b.registered.mesh, a.registered.mesh]))
+            bridge = _bridge(a.points, b.points, pa[k[0]], pb[k[1]])
+            b.registered = dataclasses.replace(b.registered, mesh=_joined_mesh(
+                [b.registered.mesh, a.registered.mesh] + ([bridge] if bridge is not None else [])))
             b.points = np.vstack([b.points, a.points])
             a.fragment_of = j
             a.reason = (f"a fragment of the frame's object {j}: of one colour, {1000 * d[k]:.0f} mm from it, "
@@ -151,6 +154,39 @@ def join_occluded_pieces(objects: list[PerceivedObject], frame: Frame, gap: floa
             joined.append((i, j))
             break
     return joined
+
+
+def _bridge(pa: np.ndarray, pb: np.ndarray, ca: np.ndarray, cb: np.ndarray, radius: float = 0.025):
+    """What joins two pieces behind their occluder: the convex hull of each one's observed points
+    within ``radius`` of its closest point to the other, down to the lower piece's lowest point
+    (the hidden part rests where they do). None where the hull is flat."""
+    near = np.vstack([pa[np.linalg.norm(pa - ca, axis=1) <= radius], pb[np.linalg.norm(pb - cb, axis=1) <= radius]])
+    floor = min(pa[:, 2].min(), pb[:, 2].min())
+    pts = np.vstack([near, np.c_[near[:, :2], np.full(len(near), floor)]])
+    try:
+        hull = trimesh.convex.convex_hull(pts)
+    except Exception:  # qhull: too few or coplanar points
+        return None
+    return hull if hull.volume > 1e-9 else None
+
+
+def _joined_mesh(meshes: list, pitch: float = 0.004) -> trimesh.Trimesh:
+    """One closed mesh of the union of closed ``meshes`` (voxels of ``pitch`` m, marching cubes):
+    the pieces of an object and what joins them, without the inner faces that a concatenation
+    keeps (grasps would be sampled on them)."""
+    from skimage.measure import marching_cubes
+    from scipy import ndimage
+    pts = np.vstack([m.voxelized(pitch).fill().points for m in meshes])
+    lo = pts.min(axis=0) - 2 * pitch
+    ijk = np.round((pts - lo) / pitch).astype(int)
+    grid = np.zeros(ijk.max(axis=0) + 3, bool)
+    grid[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    grid = ndimage.binary_fill_holes(ndimage.binary_closing(grid, iterations=1))
+    verts, faces, _, _ = marching_cubes(grid.astype(np.float32), 0.5, spacing=(pitch,) * 3)
+    mesh = trimesh.Trimesh(verts + lo, faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
 
 
 def _points_along(pa: np.ndarray, pb: np.ndarray, step: np.ndarray, elongation: float = 2.0,

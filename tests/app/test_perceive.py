@@ -161,16 +161,17 @@ def test_two_pieces_of_one_colour_either_side_of_a_nearer_object_are_one():
         depth = np.full((240, 320), 1.2, np.float32)
         rng = np.random.default_rng(0)
         if bar_along_x:
-            bar = np.c_[rng.uniform(-0.16, -0.04, 300), rng.uniform(-0.01, 0.01, 300), np.full(300, 1.0)]
+            bar = np.c_[rng.uniform(-0.16, -0.04, 300), rng.uniform(-0.01, 0.01, 300), rng.uniform(0.98, 1.0, 300)]
         else:
-            bar = np.c_[rng.uniform(-0.06, -0.04, 300), rng.uniform(-0.06, 0.06, 300), np.full(300, 1.0)]
-        head = np.c_[rng.uniform(0.04, 0.07, 100), rng.uniform(-0.02, 0.02, 100), np.full(100, 1.0)]
+            bar = np.c_[rng.uniform(-0.06, -0.04, 300), rng.uniform(-0.06, 0.06, 300), rng.uniform(0.98, 1.0, 300)]
+        head = np.c_[rng.uniform(0.04, 0.07, 100), rng.uniform(-0.02, 0.02, 100), rng.uniform(0.98, 1.0, 100)]
         if occluded:
             depth[:, 140:181] = 0.8  # the drill, nearer, over the gap (x -0.032 .. 0.034 at z = 1)
         frame = Frame(np.zeros((240, 320, 3), np.uint8), depth, K, T, "000")
         objs = []
         for pts, px, c in ((bar, 3000, colours[0]), (head, 800, colours[1])):
-            o = _perceived(pts, px, trimesh.creation.box([0.02, 0.02, 0.02]).apply_translation(pts.mean(axis=0)))
+            box = trimesh.creation.box(np.ptp(pts, axis=0) + 0.004)  # its registered mesh: the points' box
+            o = _perceived(pts, px, box.apply_translation((pts.min(axis=0) + pts.max(axis=0)) / 2))
             o.detection.attributes["colour"] = c
             objs.append(o)
         return frame, objs
@@ -178,7 +179,9 @@ def test_two_pieces_of_one_colour_either_side_of_a_nearer_object_are_one():
     frame, objs = scene()
     assert join_occluded_pieces(objs, frame, 0.1) == [(1, 0)]
     assert objs[1].fragment_of == 0 and not objs[1].ok and "hidden behind something nearer" in objs[1].reason
-    assert len(objs[0].points) == 400 and len(objs[0].registered.mesh.faces) == 24  # both boxes
+    mesh = objs[0].registered.mesh  # both boxes and the hidden part between them, one closed mesh
+    assert len(objs[0].points) == 400 and mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1
+    assert mesh.bounds[0, 0] < -0.12 and mesh.bounds[1, 0] > 0.06  # from the bar's box to the head's
     for kw in ({"occluded": False}, {"colours": ("brown", "yellow")}, {"bar_along_x": False}):
         frame, objs = scene(**kw)
         assert join_occluded_pieces(objs, frame, 0.1) == [] and objs[1].ok, kw
