@@ -96,4 +96,5 @@ def test_pushes_are_tried_toward_the_middle_the_robot_and_past_a_neighbour_then_
     assert np.allclose(goals[0][0], middle) and np.allclose(dirs[1], (robot - c) / np.linalg.norm(robot - c))
     u = (middle - c) / gap
     assert [float(np.arccos(np.clip(d @ u, -1, 1))) for d in dirs[2:4]] == pytest.approx([0.7, 0.7])
-    assert np.cross(u, dirs[2]) > 0 > np.cross(u, dirs[3])
+    cross = [u[0] * d[1] - u[1] * d[0] for d in dirs[2:4]]  # turned anticlockwise, then clockwise
+    assert cross[0] > 0 > cross[1]
