@@ -384,6 +384,23 @@ class GraspValidator:
         g = r.grasp
         return self._line(g.pregrasp(), g.T_world_tcp), self._line(g.T_world_tcp, g.lift(self.config.lift_height))
 
+    def _solve_pregrasps(self, T: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """IK of the TCP poses ``T`` (m, 4, 4) seeded from home, then ``ik_restarts`` rounds of
+        random seeds for those still beyond the tolerances, each keeping the better residual:
+        (m, n) configurations, (m,) position and rotation residuals."""
+        cfg, ik = self.config, self.ik
+        pos_tol, rot_tol = cfg.ik_position_tolerance, math.radians(cfg.ik_rotation_tolerance_deg)
+        Q, pe, re = ik.solve(T, np.repeat(self.spec.home[None], len(T), axis=0), cfg.ik_iterations)
+        lo, hi = np.maximum(ik.lower, -np.pi), np.minimum(ik.upper, np.pi)
+        for _ in range(cfg.ik_restarts):
+            miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
+            if not len(miss):
+                break
+            q2, pe2, re2 = ik.solve(T[miss], rng.uniform(lo, hi, (len(miss), len(lo))), cfg.ik_iterations)
+            better = pe2 + ROT_WEIGHT * re2 < pe[miss] + ROT_WEIGHT * re[miss]
+            Q[miss[better]], pe[miss[better]], re[miss[better]] = q2[better], pe2[better], re2[better]
+        return Q, pe, re
+
     def _reachability(self, results: list[GraspResult], env: CollisionScene, full: CollisionScene,
                       target: str) -> None:
         if not results:
@@ -393,32 +410,15 @@ class GraspValidator:
         jump = math.radians(cfg.max_joint_jump_deg)
         rng = np.random.default_rng(cfg.seed)
         paths = [self._poses(r) for r in results]
-        m = len(results)
 
         # pre-grasp: from home, then random restarts for the misses
-        T_pre = np.array([a[0] for a, _ in paths])
-        Q, pe, re = ik.solve(T_pre, np.repeat(self.spec.home[None], m, axis=0), cfg.ik_iterations)
-        lo, hi = np.maximum(ik.lower, -np.pi), np.minimum(ik.upper, np.pi)
-        for _ in range(cfg.ik_restarts):
-            miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
-            if not len(miss):
-                break
-            q2, pe2, re2 = ik.solve(T_pre[miss], rng.uniform(lo, hi, (len(miss), len(lo))), cfg.ik_iterations)
-            better = pe2 + ROT_WEIGHT * re2 < pe[miss] + ROT_WEIGHT * re[miss]
-            Q[miss[better]], pe[miss[better]], re[miss[better]] = q2[better], pe2[better], re2[better]
+        Q, pe, re = self._solve_pregrasps(np.array([a[0] for a, _ in paths]), rng)
         miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
         if len(miss) and 0 < cfg.short_standoff < min(results[i].grasp.approach_offset for i in miss):
             # near the edge of the reach a tilted approach's pre-grasp lies further out than the grasp:
             # come in from closer (the approach line is checked for collisions as any other)
             T_short = np.array([results[i].grasp.pregrasp(cfg.short_standoff) for i in miss])
-            q2, pe2, re2 = ik.solve(T_short, np.repeat(self.spec.home[None], len(miss), axis=0), cfg.ik_iterations)
-            for _ in range(cfg.ik_restarts):
-                bad = np.flatnonzero((pe2 > pos_tol) | (re2 > rot_tol))
-                if not len(bad):
-                    break
-                q3, pe3, re3 = ik.solve(T_short[bad], rng.uniform(lo, hi, (len(bad), len(lo))), cfg.ik_iterations)
-                better = pe3 + ROT_WEIGHT * re3 < pe2[bad] + ROT_WEIGHT * re2[bad]
-                q2[bad[better]], pe2[bad[better]], re2[bad[better]] = q3[better], pe3[better], re3[better]
+            q2, pe2, re2 = self._solve_pregrasps(T_short, rng)
             for k, i in enumerate(miss):
                 if pe2[k] <= pos_tol and re2[k] <= rot_tol:
                     Q[i], pe[i], re[i] = q2[k], pe2[k], re2[k]
