@@ -602,6 +602,19 @@ class PushPlan:
     drag: bool = False  # the hand presses on the object's top (drag_start) rather than behind it
 
 
+def _push_line(mesh_world, toward_xy, distance: float, min_offset: float):
+    """What a push or drag of ``mesh_world`` toward ``toward_xy`` (x, y) goes by: (vertices (n, 3),
+    the bounding box's centre (3,), the unit direction (2,), the length: ``distance``, short of
+    ``min_offset / 2`` before the goal), or None where the centre lies within ``min_offset`` of it."""
+    v = np.asarray(mesh_world.vertices, float)
+    c = 0.5 * (v.min(0) + v.max(0))
+    u = np.asarray(toward_xy, float)[:2] - c[:2]
+    gap = float(np.linalg.norm(u))
+    if gap < max(min_offset, 1e-6):
+        return None
+    return v, c, u / gap, min(distance, gap - min_offset / 2)
+
+
 def push_start(mesh_world, toward_xy, hand_tcp: np.ndarray, table_height: float, *, distance: float,
                min_offset: float, clearance: float = 0.015, tip_clearance: float = 0.006,
                band: float = 0.03) -> PushPlan | None:
@@ -610,18 +623,14 @@ def push_start(mesh_world, toward_xy, hand_tcp: np.ndarray, table_height: float,
     centre (its back within ``band`` of that line), the fingertips ``tip_clearance`` above the
     table. None where the object's centre is within ``min_offset`` of ``toward_xy`` already; the
     push stops short of that point."""
-    v = np.asarray(mesh_world.vertices, float)
-    c = 0.5 * (v.min(0) + v.max(0))
-    u = np.asarray(toward_xy, float)[:2] - c[:2]
-    gap = float(np.linalg.norm(u))
-    if gap < max(min_offset, 1e-6):
+    line = _push_line(mesh_world, toward_xy, distance, min_offset)
+    if line is None:
         return None
-    u /= gap
+    v, c, u, d = line
     w = np.array([-u[1], u[0]])
     along, across = (v[:, :2] - c[:2]) @ u, (v[:, :2] - c[:2]) @ w
     near = np.abs(across) <= band
     back = float(along[near].min() if near.any() else along.min())
-    d = min(distance, gap - min_offset / 2)
     # the closing axis (TCP y) along the push; what of the hand comes down beside the object (below
     # its top, 1 cm more) leads: the TCP's z points down, a hand point at TCP z ``a`` is ``a`` below it
     yaw = float(np.arctan2(u[0], -u[1]))
@@ -644,14 +653,10 @@ def drag_start(mesh_world, toward_xy, hand_tcp: np.ndarray, *, distance: float, 
     table's, and the object goes with the hand (for what lies beyond the arm's reach, where the
     hand cannot get behind it to push). None where the object's centre is within ``min_offset``
     of ``toward_xy`` already; the drag stops short of that point."""
-    v = np.asarray(mesh_world.vertices, float)
-    c = 0.5 * (v.min(0) + v.max(0))
-    u = np.asarray(toward_xy, float)[:2] - c[:2]
-    gap = float(np.linalg.norm(u))
-    if gap < max(min_offset, 1e-6):
+    line = _push_line(mesh_world, toward_xy, distance, min_offset)
+    if line is None:
         return None
-    u /= gap
-    d = min(distance, gap - min_offset / 2)
+    v, c, u, d = line
     top = v[v[:, 2] >= v[:, 2].max() - top_band]
     p = top[np.argmin(np.linalg.norm(top[:, :2] - c[:2], axis=1))]
     T = top_down([0.0, 0.0, 0.0], float(np.arctan2(u[0], -u[1])))
