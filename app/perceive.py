@@ -12,7 +12,7 @@ import numpy as np
 import trimesh
 
 from perception.depth import DEPTH
-from perception.frame import Frame
+from perception.frame import Frame, project
 from perception.generation import GENERATORS, Observation
 from perception.generation.completion import surface_distance
 from perception.registration import REGISTRATION
@@ -134,11 +134,10 @@ def join_occluded_pieces(objects: list[PerceivedObject], frame: Frame, gap: floa
             if not _points_along(a.points, b.points, step):  # a handle pointing at its head, not two lying side by side
                 continue
             t = np.linspace(0.0, 1.0, OCCLUDED_SAMPLES + 2)[1:-1]
-            line = transform_points(T_cam_world, pa[k[0]] + np.outer(t, pb[k[1]] - pa[k[0]]))
+            line = transform_points(T_cam_world, pa[k[0]] + np.outer(t, step))
             if np.any(line[:, 2] <= 0):
                 continue
-            u = np.floor(frame.K[0, 0] * line[:, 0] / line[:, 2] + frame.K[0, 2]).astype(int)
-            v = np.floor(frame.K[1, 1] * line[:, 1] / line[:, 2] + frame.K[1, 2]).astype(int)
+            u, v = np.floor(project(line, frame.K)).astype(int).T
             inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
             seen = np.where(inside, frame.depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0.0)
             hidden = inside & (seen > 0) & (seen < line[:, 2] - OCCLUDED_MARGIN)
