@@ -266,7 +266,8 @@ class Runner:
         self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
         self.rec.event("camera", "frame", frame=fid)
         self.frame, self.render, self.fid = frame, render, fid
-        self.twin.bin_view = bin_view(self.world.scene, frame.points_world()[0])  # what it sees of the bin
+        if self.rc.place_observed:  # what it sees of the bin, for the place planner's height map
+            self.twin.bin_view = bin_view(self.world.scene, frame.points_world()[0])
         return fid
 
     def perceive_all(self) -> None:
@@ -511,7 +512,8 @@ class Runner:
         if oid not in self.twin or factor == done:
             return
         body = self.twin.body_id(oid)
-        mass, inertia = (lambda d: (d[0], d[2]))(self.twin.client.getDynamicsInfo(body, -1))
+        dyn = self.twin.client.getDynamicsInfo(body, -1)
+        mass, inertia = dyn[0], dyn[2]
         k = factor / done
         self.twin.client.changeDynamics(body, -1, mass=mass * k, localInertiaDiagonal=[v * k for v in inertia])
         self.weighed[oid] = factor
