@@ -286,11 +286,9 @@ def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_p
     assert len(list((out / "objects" / calls[0] / "body").glob("*.urdf"))) == 1
 
 
-def test_an_object_no_grasp_can_take_is_pushed_toward_the_middle_once_and_tried_again(tmp_path, monkeypatch):
-    """No grasp valid on the first try (made so here: every candidate unreachable): the closed hand
-    pushes the object toward the workspace's middle (down, along the table, up), the runner
-    perceives it where it went and picks it; the push is an attempt of its own, recorded with its
-    steps."""
+def _first_validation_unreachable(monkeypatch) -> list[str]:
+    """Make every candidate of the run's first grasp validation unreachable; returns the targets
+    validated, in order (the first is the object that failed)."""
     from grasping.validation import GraspValidator
     plain, calls = GraspValidator.validate, []
 
@@ -303,6 +301,15 @@ def test_an_object_no_grasp_can_take_is_pushed_toward_the_middle_once_and_tried_
         calls.append(target)
         return results
     monkeypatch.setattr(GraspValidator, "validate", first_unreachable)
+    return calls
+
+
+def test_an_object_no_grasp_can_take_is_pushed_toward_the_middle_once_and_tried_again(tmp_path, monkeypatch):
+    """No grasp valid on the first try (made so here: every candidate unreachable): the closed hand
+    pushes the object toward the workspace's middle (down, along the table, up), the runner
+    perceives it where it went and picks it; the push is an attempt of its own, recorded with its
+    steps."""
+    calls = _first_validation_unreachable(monkeypatch)
     out = tmp_path / "s"
     assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
                  "--set", "run.push_min_offset=0.0", "--set", "run.physics_fallback=false"]) == 0
@@ -327,18 +334,7 @@ def test_where_the_hand_cannot_get_behind_an_object_it_drags_it_pressing_on_its_
     closed hand comes down on the object's top, presses into it and drags it toward the middle;
     the runner perceives it there and picks it."""
     import app.pick
-    from grasping.validation import GraspValidator
-    plain, calls = GraspValidator.validate, []
-
-    def first_unreachable(self, grasps, twin, target, **kw):
-        results = plain(self, grasps, twin, target, **kw)
-        if not calls:
-            for r in results:
-                r.checks.update(collision=True, reachable=False, physics=None)
-                r.reason = "made unreachable by the test"
-        calls.append(target)
-        return results
-    monkeypatch.setattr(GraspValidator, "validate", first_unreachable)
+    calls = _first_validation_unreachable(monkeypatch)
     push_start = app.pick.push_start
 
     def out_of_reach(*a, **kw):

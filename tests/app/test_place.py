@@ -10,6 +10,7 @@ from robot.scene import build_static_scene
 
 YAWS = np.linspace(-np.pi, np.pi, 16, endpoint=False)
 BOX = (0.072, 0.164, 0.213)  # the dev set's cracker box, standing
+CAN = (0.0375, 0.25)  # the dev set's chips can: radius, height
 
 
 @pytest.fixture
@@ -25,6 +26,18 @@ def _held_box(scene, extents=BOX, depth=0.03):
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the approach (TCP z) pointing down
     T[:3, 3] = [0.4, 0.0, scene.table_height + extents[2] - depth]
     return box, T
+
+
+def _held_can(scene):
+    """Points on a chips can (``CAN``: radius, height) standing on the table and the hand holding
+    it from above, 3 cm below its top."""
+    r, h = CAN
+    can = trimesh.creation.cylinder(radius=r, height=h, sections=48)
+    can.apply_translation([0.4, 0.0, scene.table_height + h / 2])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0.4, 0.0, scene.table_height + h - 0.03]
+    return surface_points(can), T
 
 
 def _to_bin(scene, T_world):
@@ -162,13 +175,8 @@ def test_with_the_robot_given_the_bin_fills_from_its_back_wall(scene):
 
 
 def test_a_tall_can_is_offered_pushed_over_and_lies_inside_the_bin(scene):
-    r, h = 0.0375, 0.25  # the dev set's chips can, standing
-    can = trimesh.creation.cylinder(radius=r, height=h, sections=48)
-    can.apply_translation([0.4, 0.0, scene.table_height + h / 2])
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    T[:3, 3] = [0.4, 0.0, scene.table_height + h - 0.03]
-    pts = surface_points(can)
+    r, h = CAN
+    pts, T = _held_can(scene)
     standing = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), yaws=YAWS, clearance=0.03)[0]
     assert all(p.push is None for p in standing)
     poses, info = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), yaws=YAWS, clearance=0.03,
@@ -207,13 +215,7 @@ def test_a_tall_can_lies_on_the_pile_rather_than_tower_over_it_from_a_pit(scene)
     """The floor covered 9 cm high but for a corner pit: standing in the pit, the chips can's centre
     rests lower (12.5 cm) than lying on the layer (13 cm), but its top would stand 13 cm over the
     rim, a tower for the next objects; with the top weighed, it is pushed over onto the layer."""
-    r, h = 0.0375, 0.25
-    can = trimesh.creation.cylinder(radius=r, height=h, sections=48)
-    can.apply_translation([0.4, 0.0, scene.table_height + h / 2])
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    T[:3, 3] = [0.4, 0.0, scene.table_height + h - 0.03]
-    pts = surface_points(can)
+    pts, T = _held_can(scene)
     hx, hy = scene.bin_inner_extents[:2] / 2
     pile = [_layer(scene, (-hx, hx), (-hy, hy - 0.11), 0.09), _layer(scene, (-hx + 0.11, hx), (hy - 0.11, hy), 0.09)]
     bmap = bin_map(scene, pile)
