@@ -295,10 +295,17 @@ class World(Simulation):
         for other in self.objects.values():
             if other is not obj and self.client.getClosestPoints(obj.body, other.body, oc.min_gap):
                 return False
-        if self.client.getClosestPoints(obj.body, self.static_ids["table"], -0.002):
+        if self.client.getClosestPoints(obj.body, self.static_ids["table"], -0.002) or self._near_bin(obj, oc.min_gap):
             return False
         rested = self.settle(oc.settle_seconds, oc.settle_speed, [obj.name])
-        return rested and self.on_table(obj.name)
+        # an object left leaning on the bin's outside rests on contacts that a reloaded state does not
+        # hold still (it falls at the next step): the scene would move under the robot's first frame
+        return rested and self.on_table(obj.name) and not self._near_bin(obj, 0.0)
+
+    def _near_bin(self, obj: PlacedObject, distance: float) -> bool:
+        """Whether the object comes within ``distance`` (m) of the bin's floor or walls."""
+        return any(self.client.getClosestPoints(obj.body, body, distance)
+                   for name, body in self.static_ids.items() if name != "table")
 
     # ------------------------------------------------------------------ truth
     def record_poses(self, frame_id: str) -> None:

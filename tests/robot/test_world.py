@@ -83,6 +83,19 @@ def test_placement_is_on_the_table_apart_and_seeded(ycb_dir):
     assert np.allclose(finals[0], finals[1], atol=1e-6)  # same seed, same scene
 
 
+def test_no_object_is_left_leaning_on_the_bin(ycb_dir):
+    """A hammer placed at the workspace's edge reaches the bin (seed 13 left it leaning on the wall,
+    which a reloaded state does not hold still: it fell at the runner's first step); it is placed
+    again, clear of the bin's floor and walls."""
+    hammer = next(m for m in load_object_set(ycb_dir) if m.name == "YcbHammer")
+    with World(Config()) as world:
+        name = world.place_objects([hammer], 1, np.random.default_rng(13))[0]
+        bin_bodies = [b for k, b in world.static_ids.items() if k != "table"]
+        assert bin_bodies
+        assert not any(world.client.getClosestPoints(world.objects[name].body, b, 0.0) for b in bin_bodies)
+        assert world.on_table(name)
+
+
 def test_more_objects_than_models_repeat_with_unique_names(ycb_dir):
     models = load_object_set(ycb_dir)[:2]
     with World(Config()) as world:
