@@ -73,7 +73,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
-from app.pick import AttemptResult, MotionPlanner, attempt
+from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt
 from app.place import bin_view
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
 from app.stats import describe
@@ -681,7 +681,7 @@ class Runner:
         self.perceive_all()
         if res.placed:
             self._check_placement(track, placed_oid, known)
-        elif res.picked and res.reason.startswith("dropped during the transfer"):
+        elif res.picked and res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED)):
             self._check_drop(track, placed_oid, res)
 
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
@@ -713,7 +713,8 @@ class Runner:
             return
 
     def _check_drop(self, track: Track, oid: str, res: AttemptResult) -> None:
-        """After a drop during the transfer and a new perception: when the object is no longer on
+        """After a drop during the transfer (or a transfer stopped on the way, the object let go
+        there) and a new perception: when the object is no longer on
         the table (its track gone) and the part of the bin the camera sees changed by at least
         ``run.bin_drop_pixels``, it fell into the bin on the way: the claim is revised to placed
         (the attempt row, outcome.json with ``revised``, an event) and the object is not tried

@@ -22,7 +22,9 @@ Order of an attempt (:func:`attempt`):
    nearest a corner, as the twin's height map of the bin tells (:mod:`app.place`); the carried
    mesh's lowest point ``place_clearance`` above the rim, or above what it would rest on), planned
    with the object attached; the gripper's
-   state observed again on arrival (a drop during transfer); **lower_into_bin** — straight down
+   state observed again on arrival (a drop during transfer); a transfer that stopped on the way
+   (a following error) while holding is planned again from there, once, and otherwise the object
+   is let go where it stands (:data:`TRANSFER_STOPPED`: never a placement); **lower_into_bin** — straight down
    until the carried mesh is ``release_height`` above the bin's floor or a state would meet the
    walls, planned past what the twin has in the bin (a belief: where it was let go, dropped
    straight down, not where it settled) and executed as a guarded move that stops where the object or the hand touches down
@@ -62,6 +64,8 @@ from robot.planning import Trajectory
 from robot.steps import Step, StepOutcome, execute_step, total_duration
 
 #: Steps during which a robot contact with a body it does not hold counts as a collision.
+#: the reason's start of an attempt whose transfer stopped on the way, the object let go there
+TRANSFER_STOPPED = "transfer stopped short of the bin"
 FREE_MOTION_STEPS = ("to_pregrasp", "to_prepush", "transfer", "lower_into_bin", "rise", "home")
 
 
@@ -523,6 +527,22 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         run(Step.arm("lift_higher", path_trajectory(spec, higher, scale, blend)))
     o = run(Step.arm("transfer", transfer, carrying=target))
     state = gripper_state(world, execution_config)
+    if state.holding and not o.success:
+        # stopped on the way (a following error: the held object swung into something, or the load
+        # was more than the joints could follow), holding it short of the bin: plan again from there
+        stopped = o.reason
+        again, why = plan_transfer(arm.q())
+        if again is not None:
+            out.notes.append(f"transfer stopped ({stopped}); planned again from where the arm stood")
+            o = run(Step.arm("transfer", again, carrying=target))
+            state = gripper_state(world, execution_config)
+        if state.holding and not o.success:
+            # not over the bin: let go where it stands (perceived again, as after a drop), never "placed"
+            out.reason = f"{TRANSFER_STOPPED}: {o.reason if again is not None else stopped}" + \
+                         ("" if again is not None else f"; planning again: {why}")
+            run(Step.gripper("open"))
+            go_home(exclude=(target,))
+            return out
     if not state.holding:
         out.reason = "dropped during the transfer" + (f" ({o.reason})" if o.reason else "")
         run(Step.gripper("open"))

@@ -253,6 +253,55 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
             assert not outcome["placed"] and "revised" not in outcome
 
 
+def _transfers_stop_short(monkeypatch, n_stops: int, fraction: float) -> None:
+    """The first ``n_stops`` transfers run ``fraction`` of their trajectory and report a following error."""
+    import app.pick
+    from robot.planning import Trajectory
+    from robot.steps import Step
+    real, stops = app.pick.execute_step, [0]
+
+    def stopping(world, step, *args, **kw):
+        if step.name != "transfer" or stops[0] >= n_stops:
+            return real(world, step, *args, **kw)
+        stops[0] += 1
+        tr = step.trajectory
+        k = max(2, int(fraction * len(tr.times)))
+        short = Trajectory(tr.times[:k], tr.positions[:k], 0 * tr.velocities[:k], 0 * tr.accelerations[:k], tr.method)
+        o = real(world, Step.arm("transfer", short, carrying=step.carrying), *args, **kw)
+        o.success, o.reason = False, "tracking error 0.400 rad > 0.3 rad (made so by the test)"
+        return o
+    monkeypatch.setattr(app.pick, "execute_step", stopping)
+
+
+def test_a_transfer_that_stops_on_the_way_is_planned_again_from_there(tmp_path, monkeypatch):
+    _transfers_stop_short(monkeypatch, 1, 0.4)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert s["attempts"] == 1 and s["claimed_placed"] == 1 == s["truth_successes"] and s["disagreements"] == []
+    oid = rec.object_ids()[0]
+    names = [st["name"] for st in rec.object_json(oid, "trajectory.json")["steps"]]
+    assert names.count("transfer") == 2 and names.index("lower_into_bin") > names.index("transfer") + 1
+    assert any("planned again" in n for n in rec.object_json(oid, "outcome.json")["notes"])
+
+
+def test_a_transfer_that_stops_short_of_the_bin_twice_is_no_placement(tmp_path, monkeypatch):
+    """Let go where it stopped, the object is not claimed placed (it was claimed before: released
+    wherever the arm stood); it is perceived again and the next attempt places it."""
+    from app.pick import TRANSFER_STOPPED
+    _transfers_stop_short(monkeypatch, 2, 0.15)  # over the table
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert s["disagreements"] == [] and s["claimed_placed"] == 1 == s["truth_successes"], s["failures"]
+    first = rec.object_json(rec.object_ids()[0], "outcome.json")
+    assert first["reason"].startswith(TRANSFER_STOPPED) and not first["placed"] and first["picked"]
+    names = [st["name"] for st in rec.object_json(rec.object_ids()[0], "trajectory.json")["steps"]]
+    assert "lower_into_bin" not in names and names[names.index("transfer", names.index("transfer") + 1) + 1] == "open"
+
+
 def test_a_body_whose_parts_hide_the_grasps_is_decomposed_again_and_picked(tmp_path, monkeypatch):
     """No grasp valid at first, each refused only by the target's convex parts while its mesh is
     clear (made so here): the runner decomposes the body again, finer, in place of the old one
