@@ -52,7 +52,7 @@ objects:
   batch: 0                    # objects on the table at a time: the next batch is placed once the runner has none left to try (0: all at once)
   upright_probability: 0.6    # probability an object stands upright, else lies on a side
   min_gap: 0.01               # m, clearance between objects when placed
-  max_placement_tries: 50     # tries per object before giving up
+  max_placement_tries: 500    # tries per object before giving up (most are refused before settling: a crowded table of 8 needs hundreds)
   settle_seconds: 1.5         # s, longest simulated settling per placement
   settle_speed: 0.005         # m/s, an object is at rest below this speed
 

@@ -112,7 +112,7 @@ class ObjectsConfig:
     batch: int = field(default=0, metadata=spec("", lo=0, hi=50, doc="objects on the table at a time: the next batch is placed once the runner has none left to try (0: all at once)"))
     upright_probability: float = field(default=0.6, metadata=spec("probability", lo=0, hi=1, doc="else lying on a side"))
     min_gap: float = field(default=0.01, metadata=spec("m", lo=0, hi=0.2, doc="clearance between placed objects"))
-    max_placement_tries: int = field(default=50, metadata=spec(lo=1, hi=10000))
+    max_placement_tries: int = field(default=500, metadata=spec(lo=1, hi=10000))
     settle_seconds: float = field(default=1.5, metadata=spec("s", lo=0.1, hi=20, doc="longest settling per placement"))
     settle_speed: float = field(default=0.005, metadata=spec("m/s", lo=1e-5, hi=1, doc="at rest below this speed"))
 

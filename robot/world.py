@@ -292,6 +292,7 @@ class World(Simulation):
         T[:3, :3] = R.as_matrix()
         T[:3, 3] = [xy[0], xy[1], self.scene.table_height + 0.003 - verts[:, 2].min()]
         self.set_object_pose(obj.name, T)
+        self._clear_of_bin(obj, oc.min_gap)
         for other in self.objects.values():
             if other is not obj and self.client.getClosestPoints(obj.body, other.body, oc.min_gap):
                 return False
@@ -301,6 +302,24 @@ class World(Simulation):
         # an object left leaning on the bin's outside rests on contacts that a reloaded state does not
         # hold still (it falls at the next step): the scene would move under the robot's first frame
         return rested and self.on_table(obj.name) and not self._near_bin(obj, 0.0)
+
+    def _clear_of_bin(self, obj: PlacedObject, gap: float) -> None:
+        """Move the object (a long one near the workspace's edge reaches the bin) horizontally away
+        from the bin's outside until it is ``gap`` (m) clear of it; untouched when it is already."""
+        bodies = [body for name, body in self.static_ids.items() if name != "table"]
+        for _ in range(3):
+            pts = [p for body in bodies for p in self.client.getClosestPoints(obj.body, body, gap)]
+            if not pts:
+                return
+            p = min(pts, key=lambda p: p[8])
+            away = np.array(p[7], float)  # the normal on the bin, toward the object
+            away[2] = 0.0
+            if np.linalg.norm(away) < 1e-6:  # over the floor's edge: away from the bin's middle
+                away = self.object_pose(obj.name)[:3, 3] - self.scene.T_world_bin[:3, 3]
+                away[2] = 0.0
+            T = self.object_pose(obj.name)
+            T[:3, 3] += away / np.linalg.norm(away) * (gap - p[8] + 1e-3)
+            self.set_object_pose(obj.name, T)
 
     def _near_bin(self, obj: PlacedObject, distance: float) -> bool:
         """Whether the object comes within ``distance`` (m) of the bin's floor or walls."""
