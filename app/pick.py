@@ -57,7 +57,7 @@ from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
 from app.place import MAP_REACH, PlacePose, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
-from robot.execution import ExecutionConfig, gripper_state, path_trajectory
+from robot.execution import ExecutionConfig, GripperState, gripper_state, path_trajectory
 from robot.motion import plan_motion
 from robot.arm import top_down
 from robot.planning import Trajectory
@@ -200,6 +200,7 @@ class AttemptResult:
     frame_after: str | None = None  # the frame the orchestrator captured after it
     gripper_command: tuple | None = None  # the gripper's set point (drive, force) when it began
     T_world_released: np.ndarray | None = None  # (4, 4) the object's body pose at the release, as believed
+    dropped_at: np.ndarray | None = None  # (3,) the TCP where the gripper lost (or let go of) it short of the bin
     notes: list = field(default_factory=list)
 
     @property
@@ -525,21 +526,30 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         return out
     if higher is not None:
         run(Step.arm("lift_higher", path_trajectory(spec, higher, scale, blend)))
-    o = run(Step.arm("transfer", transfer, carrying=target))
-    state = gripper_state(world, execution_config)
-    if state.holding and not o.success:
+    def carry(traj: Trajectory) -> tuple[StepOutcome, GripperState, str]:
+        # watching the gripper: where it loses the object the arm stops there (where it fell from)
+        o = run(Step.arm("transfer", traj, carrying=target, until="grip_lost"))
+        state = gripper_state(world, execution_config)
+        if not state.holding:
+            out.dropped_at = validator.ik.tcp(arm.q()[None])[0][:3, 3].copy()
+        # short of its end: a following error, or a slip read that the gripper took back
+        short = o.reason or ("the gripper read as not holding" if o.details.get("stopped_s") is not None else "")
+        return o, state, short
+
+    o, state, short = carry(transfer)
+    if state.holding and short:
         # stopped on the way (a following error: the held object swung into something, or the load
         # was more than the joints could follow), holding it short of the bin: plan again from there
-        stopped = o.reason
+        stopped = short
         again, why = plan_transfer(arm.q())
         if again is not None:
             out.notes.append(f"transfer stopped ({stopped}); planned again from where the arm stood")
-            o = run(Step.arm("transfer", again, carrying=target))
-            state = gripper_state(world, execution_config)
-        if state.holding and not o.success:
+            o, state, short = carry(again)
+        if state.holding and (short or again is None):
             # not over the bin: let go where it stands (perceived again, as after a drop), never "placed"
-            out.reason = f"{TRANSFER_STOPPED}: {o.reason if again is not None else stopped}" + \
+            out.reason = f"{TRANSFER_STOPPED}: {short if again is not None else stopped}" + \
                          ("" if again is not None else f"; planning again: {why}")
+            out.dropped_at = validator.ik.tcp(arm.q()[None])[0][:3, 3].copy()
             run(Step.gripper("open"))
             go_home(exclude=(target,))
             return out

@@ -54,6 +54,11 @@ from perception.params import spec
 from robot.planning import Trajectory, time_parameterize
 
 
+#: s, how long the gripper must read as not holding before a carrying motion stops (a slip, not a
+#: contact flickering for a step)
+GRIP_LOST_S = 0.05
+
+
 @dataclass(frozen=True)
 class ExecutionConfig:
     """Controller, settling and grasp-detection parameters of :mod:`robot.execution`."""
@@ -302,6 +307,20 @@ def execute_trajectory(world, traj: Trajectory, config: ExecutionConfig = Execut
                   f"(tolerance {config.goal_tolerance_rad} rad)")
     return ExecutionResult(not reason, streamed + settled, settled, time.perf_counter() - t0, max_err,
                            final_err, log.contacts(), reason, stopped)
+
+
+def losing_grip(world, config: ExecutionConfig = ExecutionConfig(), hold_s: float = GRIP_LOST_S) -> Callable[[], bool]:
+    """A ``stop_when`` for carrying: True once the gripper has read as not holding
+    (:func:`gripper_state`: the drive closed past ``holding_fraction`` or a finger without contact)
+    for ``hold_s`` on end, so the arm stops where the object left the hand (a robot watching its
+    gripper's width), not where the motion would have ended."""
+    need = max(1, int(round(hold_s / float(world.config.world.time_step))))
+    count = [0]
+
+    def lost() -> bool:
+        count[0] = 0 if gripper_state(world, config).holding else count[0] + 1
+        return count[0] >= need
+    return lost
 
 
 def touching_down(world, bodies, force_min: float) -> Callable[[], bool]:

@@ -12,7 +12,8 @@ Record form (``objects/<id>/trajectory.json`` holds ``{"steps": [...]}``)::
 
     {"kind": "arm", "name": "approach", "carrying": null | "<object id>",
      "trajectory": {"times", "positions", "velocities", "accelerations", "method"},
-     ["until": "touchdown",]  (a guarded move: stops where the held object touches down)
+     ["until": "touchdown" | "grip_lost",]  (a guarded move: stops where the held object touches
+                                             down / where the gripper lost it)
      "outcome": {...}}
     {"kind": "gripper", "name": "close", "action": "close", "outcome": {...}}
 
@@ -25,12 +26,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot.execution import ExecutionConfig, close_gripper, execute_trajectory, open_gripper, touching_down
+from robot.execution import (ExecutionConfig, close_gripper, execute_trajectory, losing_grip, open_gripper,
+                              touching_down)
 from robot.planning import Trajectory
 
 KINDS = ("arm", "gripper")
 GRIPPER_ACTIONS = ("close", "open")
-UNTIL = (None, "touchdown")
+UNTIL = (None, "touchdown", "grip_lost")
 
 
 @dataclass
@@ -44,8 +46,10 @@ class Step:
     trajectory : Trajectory of the arm joints (rad), arm steps only
     action : "close" | "open", gripper steps only
     carrying : the object id attached to the hand while the step was planned, or None
-    until : arm steps: None (the whole trajectory) or ``"touchdown"``, a guarded move that stops
-        where the held object first presses on something (:func:`robot.execution.touching_down`)
+    until : arm steps: None (the whole trajectory), ``"touchdown"``, a guarded move that stops
+        where the held object first presses on something (:func:`robot.execution.touching_down`),
+        or ``"grip_lost"``, one that stops where the gripper lets the object slip out
+        (:func:`robot.execution.losing_grip`)
     """
 
     kind: str
@@ -150,7 +154,8 @@ def execute_step(world, step: Step, config: ExecutionConfig = ExecutionConfig(),
     ``until="touchdown"`` step (with nothing held it runs to its end).
     """
     if step.kind == "arm":
-        stop = touching_down(world, held, config.touchdown_force) if step.until == "touchdown" and held else None
+        stop = (touching_down(world, held, config.touchdown_force) if step.until == "touchdown" and held
+                else losing_grip(world, config) if step.until == "grip_lost" else None)
         res = execute_trajectory(world, step.trajectory, config, ignore_bodies=ignore_bodies, stop_when=stop)
         return StepOutcome(step.name, "arm", res.success, res.duration_s, None, res.reason, res.to_dict())
     state = close_gripper(world, config) if step.action == "close" else open_gripper(world, config)

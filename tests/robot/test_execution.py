@@ -248,3 +248,42 @@ def test_a_guarded_lowering_stops_where_the_held_object_touches_down(tmp_path):
         assert touched()
         bottom = world.object_pose("box")[2, 3] - BOX[2] / 2
         assert abs(bottom - h) < 0.005  # put down on the table, not pressed into it
+
+
+def test_a_carrying_motion_watching_the_grip_stops_where_the_object_slips_out(tmp_path):
+    """Held, the box is carried to the end of its path; taken out of the hand mid-way (a slip), the
+    motion stops ``GRIP_LOST_S`` after it, short of its end, successfully (``stopped_s``)."""
+    from robot.execution import GRIP_LOST_S, losing_grip
+    with world_for("xarm6") as world:
+        arm, h = world.arm, world.scene.table_height
+        box = world.add_object(box_model(tmp_path), pose_to_matrix([*BOX_XY, h + BOX[2] / 2], [0, 0, 0, 1]))
+        world.settle(0.5, 0.005)
+        q_pre, q_grasp, q_lift = grasp_configurations(arm, *BOX_XY, h + BOX[2] - 0.02)
+        cfg = ExecutionConfig()
+        move_to(world, q_pre, cfg)
+        move_to(world, q_grasp, cfg, ignore_bodies=[box.body])
+        assert close_gripper(world, cfg).holding_body == box.body
+        move_to(world, q_lift, cfg, ignore_bodies=[box.body])
+        dt = world.config.world.time_step
+
+        def carry(dq):
+            q = arm.q()
+            return time_parameterize(np.array([q, q + dq]), 0.2 * arm.spec.max_velocity,
+                                     0.2 * arm.spec.max_acceleration, blend=0.0)
+        turn = np.zeros(len(q_lift))
+        turn[0] = 0.3
+        held = execute_trajectory(world, carry(turn), cfg, ignore_bodies=[box.body], stop_when=losing_grip(world, cfg))
+        assert held.success and held.stopped_s is None and gripper_state(world, cfg).holding
+
+        lost, calls = losing_grip(world, cfg), [0]
+
+        def slipping():
+            calls[0] += 1
+            if calls[0] == 60:  # out of the hand, onto the table
+                world.set_object_pose("box", pose_to_matrix([BOX_XY[0], BOX_XY[1] - 0.2, h + BOX[2] / 2], [0, 0, 0, 1]))
+            return lost()
+        traj = carry(-turn)
+        slipped = execute_trajectory(world, traj, cfg, ignore_bodies=[box.body], stop_when=slipping)
+        assert slipped.success and slipped.stopped_s is not None and slipped.stopped_s < traj.duration - 0.1
+        assert abs(slipped.stopped_s - (59 * dt + GRIP_LOST_S)) < 3 * dt
+        assert not gripper_state(world, cfg).holding
