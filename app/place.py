@@ -24,7 +24,8 @@ above the rim (on a full bin's pile) the walls no longer hold it and the term tu
 close the footprint comes to any wall costs, so it goes down in the middle of the pile. How far
 its top would stand above the rim costs too (``top_weight``: a cracker box left standing in a
 corner is the tower a hammer later lies on, out of the bin), and a centre more than
-``centre_limit`` above the rim is taken only where nothing else fits. Each kept pose puts the TCP where
+``centre_limit`` above the rim, or a centre outside the box of the footprint's cells that would
+bear it (it tips off them), is taken only where nothing else fits. Each kept pose puts the TCP where
 the object's lowest point is ``clearance`` above the rim or above where it would rest, whichever is
 higher; the pick lowers it from there.
 
@@ -57,6 +58,14 @@ TCP_REACH = 0.05
 #: m of cost on a pose whose object's centre would rest more than ``centre_limit`` over the rim:
 #: taken only where nothing else fits
 OVER_LIMIT_COST = 1.0
+#: m of cost on a pose where the object would rest on supports to one side of its centre (it tips
+#: off them when let go: a chips can stood on the edge of a can fell over the wall): taken only
+#: where nothing else fits
+TIPPING_COST = 1.0
+#: m, cells of the footprint within this of where it rests bear it (the map's noise, a tilt)
+SUPPORT_TOL = 0.01
+#: m, the centre must lie this far inside the box of the cells that bear it
+SUPPORT_MARGIN = 0.01
 #: observed points a height-map cell needs for the camera's view to set its height
 OBSERVED_MIN_POINTS = 3
 #: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
@@ -183,6 +192,30 @@ def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float
     return out
 
 
+def _supported(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, rest: np.ndarray, centre: np.ndarray,
+               pad_value: float, window: tuple[slice, slice] | None = None, tol: float = SUPPORT_TOL,
+               margin: float = 0.0) -> np.ndarray:
+    """For every TCP cell, whether the profile (cells, low) resting at ``rest`` (:func:`_rest`) has
+    its ``centre`` (2,) (cells, from the TCP: where its weight acts) ``margin`` (cells) inside the
+    box of the cells that bear it (those within ``tol`` of touching): False where it would tip off
+    one side."""
+    pad = int(np.abs(cells).max()) if len(cells) else 0
+    G = np.pad(grid, pad, constant_values=pad_value)
+    wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+    r = rest[wi, wj]
+    shape = r.shape
+    lo, hi = np.full((2, *shape), np.inf), np.full((2, *shape), -np.inf)
+    for (di, dj), b in zip(cells, low):
+        bears = G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] - b >= r - tol
+        for k, d in enumerate((di, dj)):
+            lo[k] = np.where(bears, np.minimum(lo[k], d), lo[k])
+            hi[k] = np.where(bears, np.maximum(hi[k], d), hi[k])
+    inside = np.all((lo + margin <= centre[:, None, None]) & (centre[:, None, None] <= hi - margin), axis=0)
+    out = np.ones(grid.shape, bool)
+    out[wi, wj] = inside
+    return out
+
+
 @dataclass(frozen=True)
 class PlacePose:
     """A hand pose over the bin (its lowest point ``clearance`` above the rim or what it would rest
@@ -265,8 +298,9 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     X = bmap.origin[0] + bmap.cell * I
     Y = bmap.origin[1] + bmap.cell * J
 
-    def score(rest: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``."""
+    def score(rest: np.ndarray, pts: np.ndarray, steady: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``,
+        ``steady`` where it would not tip off its supports."""
         lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
         walls, middle = [], 0.0
         for k, P in enumerate((X, Y)):  # the footprint's distance from the wall at -inner and at +inner
@@ -282,7 +316,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         # as a tower under a hammer); a centre above ``centre_limit`` over the rim is no longer in the bin
         above = np.maximum(np.where(np.isfinite(rest), rest, 0.0) + float(pts[:, 2].max()) - rim, 0.0)
         c = (centre_z + corner_weight * wall_cost + AREA_WEIGHT * area + top_weight * above
-             + np.where(centre_z > rim + centre_limit, OVER_LIMIT_COST, 0.0))
+             + np.where(centre_z > rim + centre_limit, OVER_LIMIT_COST, 0.0) + np.where(steady, 0.0, TIPPING_COST))
         c[~np.isfinite(rest)] = np.inf
         return c, centre_z
 
@@ -302,7 +336,9 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         if not np.isfinite(rest).any():
             continue
         info["fits"] += 1
-        variants = [(None, po) + score(rest, po)]
+        centre = po[:, :2].mean(0) / bmap.cell  # where its weight acts, in cells from the TCP
+        steady = _supported(bmap.obj, oc, ol, rest, centre, np.inf, window, margin=SUPPORT_MARGIN / bmap.cell)
+        variants = [(None, po) + score(rest, po, steady)]
         closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
         if tall and np.linalg.norm(closing) > 0.7:
@@ -319,7 +355,9 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
                     shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
                     rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
-            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt))
+            steady_t = _supported(bmap.obj, tc, tl, rest_t, pt[:, :2].mean(0) / bmap.cell, np.inf, window,
+                                  margin=SUPPORT_MARGIN / bmap.cell)
+            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t))
         for topple, pts, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of

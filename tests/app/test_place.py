@@ -272,3 +272,25 @@ def test_where_the_camera_sees_into_the_bin_the_map_is_what_it_sees(scene):
     assert at(plain, -0.1, 0.0) == pytest.approx(0.10, abs=0.002) and at(viewed, -0.1, 0.0) == pytest.approx(0, abs=0.005)
     assert at(plain, 0.1, 0.0) < 0.01 and at(viewed, 0.1, 0.0) == pytest.approx(0.05, abs=0.005)
     assert at(viewed, -0.02, 0.0) == pytest.approx(0.10, abs=0.002)  # not seen there: the body
+
+
+def test_an_object_does_not_rest_on_supports_to_one_side_of_its_centre(scene, monkeypatch):
+    """A layer 3 cm tall covers the floor but for a 4 cm band along the walls (inside the 2 cm wall
+    gap), too narrow for the 6 cm box: in a corner it would rest on the layer's edge, its centre
+    over the band, and tip into it. Its centre goes over the layer; without the support check
+    (``TIPPING_COST`` 0) it went into the corner, overhanging."""
+    import app.place
+    box, T = _held_box(scene, (0.06, 0.06, 0.06), depth=0.02)
+    hx, hy = scene.bin_inner_extents[:2] / 2
+    edge = 0.02 + 0.04
+    bmap = bin_map(scene, [_layer(scene, (-hx + edge, hx - edge), (-hy + edge, hy - edge), 0.03)])
+
+    def centre(pose):
+        return _footprint(scene, pose, T, box)[:, :2].mean(0)
+    (best, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
+    c = centre(best)
+    assert abs(c[0]) <= hx - edge - 0.005 and abs(c[1]) <= hy - edge - 0.005, c
+    monkeypatch.setattr(app.place, "TIPPING_COST", 0.0)
+    (best, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
+    c = centre(best)
+    assert abs(c[0]) > hx - edge + 0.005 or abs(c[1]) > hy - edge + 0.005, c
