@@ -201,6 +201,7 @@ class AttemptResult:
     gripper_command: tuple | None = None  # the gripper's set point (drive, force) when it began
     T_world_released: np.ndarray | None = None  # (4, 4) the object's body pose at the release, as believed
     dropped_at: np.ndarray | None = None  # (3,) the TCP where the gripper lost (or let go of) it short of the bin
+    dropped_box: np.ndarray | None = None  # (2, 2) world x, y min and max of the object there, as believed
     notes: list = field(default_factory=list)
 
     @property
@@ -526,12 +527,18 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         return out
     if higher is not None:
         run(Step.arm("lift_higher", path_trajectory(spec, higher, scale, blend)))
+    def lost_here() -> None:
+        # where the hand lost it: the TCP and the carried body's footprint as the twin holds it there
+        T_tcp = validator.ik.tcp(arm.q()[None])[0]
+        pts = transform_points(T_tcp @ T_tcp_obj, np.asarray(attach[1].vertices))
+        out.dropped_at, out.dropped_box = T_tcp[:3, 3].copy(), np.array([pts[:, :2].min(0), pts[:, :2].max(0)])
+
     def carry(traj: Trajectory) -> tuple[StepOutcome, GripperState, str]:
         # watching the gripper: where it loses the object the arm stops there (where it fell from)
         o = run(Step.arm("transfer", traj, carrying=target, until="grip_lost"))
         state = gripper_state(world, execution_config)
         if not state.holding:
-            out.dropped_at = validator.ik.tcp(arm.q()[None])[0][:3, 3].copy()
+            lost_here()
         # short of its end: a following error, or a slip read that the gripper took back
         short = o.reason or ("the gripper read as not holding" if o.details.get("stopped_s") is not None else "")
         return o, state, short
@@ -549,7 +556,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             # not over the bin: let go where it stands (perceived again, as after a drop), never "placed"
             out.reason = f"{TRANSFER_STOPPED}: {short if again is not None else stopped}" + \
                          ("" if again is not None else f"; planning again: {why}")
-            out.dropped_at = validator.ik.tcp(arm.q()[None])[0][:3, 3].copy()
+            lost_here()
             run(Step.gripper("open"))
             go_home(exclude=(target,))
             return out

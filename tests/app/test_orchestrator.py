@@ -255,8 +255,8 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
 
 def test_an_object_the_hand_lost_over_the_bin_is_claimed_placed_where_the_camera_saw_no_change(tmp_path, monkeypatch):
     """A drop during the transfer (made so) whose object is gone from the table while the camera's
-    part of the bin did not change (made so): claimed placed when the gripper lost it over the
-    bin's floor, not when it lost it over the table."""
+    part of the bin did not change (made so): claimed placed when the gripper lost it with all of
+    it over the bin's floor, not when it lost it over the table."""
     import app.orchestrator as orchestrator
     real = orchestrator.attempt
     where = {}
@@ -266,6 +266,7 @@ def test_an_object_the_hand_lost_over_the_bin_is_claimed_placed_where_the_camera
         if res.placed:
             res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
             res.dropped_at = where["at"](world)
+            res.dropped_box = res.dropped_at[:2] + np.array([[-0.04, -0.04], [0.04, 0.04]])
         return res
     monkeypatch.setattr(orchestrator, "attempt", dropped_on_the_way)
     monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
@@ -277,11 +278,11 @@ def test_an_object_the_hand_lost_over_the_bin_is_claimed_placed_where_the_camera
         rec = SessionReader(out)
         s = rec.summary()
         outcome = rec.object_json(rec.object_ids()[0], "outcome.json")
-        assert len(outcome["dropped_at"]) == 3
+        assert len(outcome["dropped_at"]["tcp"]) == 3 and np.shape(outcome["dropped_at"]["object_xy"]) == (2, 2)
         assert s["truth_successes"] == 1 and s["claimed_placed"] == int(revised), s["failures"]
         assert outcome["placed"] is revised
         if revised:
-            assert "left the hand over the bin" in outcome["notes"][-1] and s["disagreements"] == []
+            assert "all of it over the bin" in outcome["notes"][-1] and s["disagreements"] == []
         else:
             assert len(s["disagreements"]) == 1
 
