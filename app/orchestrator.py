@@ -622,6 +622,7 @@ class Runner:
             "attempt": track.attempts, "sequence": seq if res.steps else None, "collisions": res.collisions,
             "notes": res.notes, "motion_s": res.motion_s, "timings_ms": res.timings_ms,
             "bin_change_px": res.bin_change_px,
+            **({"place_predicted": res.place_predicted} if res.place_predicted is not None else {}),
             **({"dropped_at": {"tcp": [float(v) for v in res.dropped_at],
                                "object_xy": np.asarray(res.dropped_box, float).tolist()}}
                if res.dropped_at is not None else {}),

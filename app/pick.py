@@ -202,6 +202,7 @@ class AttemptResult:
     T_world_released: np.ndarray | None = None  # (4, 4) the object's body pose at the release, as believed
     dropped_at: np.ndarray | None = None  # (3,) the TCP where the gripper lost (or let go of) it short of the bin
     dropped_box: np.ndarray | None = None  # (2, 2) world x, y min and max of the object there, as believed
+    place_predicted: dict | None = None  # the chosen place's predicted rest: centre_m, top_m above the bin's floor
     notes: list = field(default_factory=list)
 
     @property
@@ -585,6 +586,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     run(Step.gripper("open"))
     out.placed = True  # released in the bin, holding it until then
     pose = chosen[0]
+    if pose is not None and np.isfinite(pose.centre_z):
+        out.place_predicted = {"centre_m": pose.centre_z, "top_m": pose.top_z}
     if pose is not None and pose.push is not None:
         # a tall object stands where it was let go: pushed at the fingers, it tips over its edge
         t = time.perf_counter()

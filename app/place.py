@@ -222,13 +222,16 @@ class PlacePose:
     on), what it costs, and for a tall object to be pushed over after its release: ``push`` (3,)
     the hand's straight move (world, m), ``pivot`` (3,) a point on the bottom edge it tips about,
     from the TCP (world axes; the hand holds it there down to the release) and ``axis`` (3,) the
-    world axis it turns +90 deg about."""
+    world axis it turns +90 deg about. ``centre_z`` / ``top_z``: the object's centre and top at
+    rest as the map predicts (bin frame, m; NaN where not predicted)."""
 
     T_world_tcp: np.ndarray
     cost: float
     push: np.ndarray | None = None
     pivot: np.ndarray | None = None
     axis: np.ndarray | None = None
+    centre_z: float = float("nan")
+    top_z: float = float("nan")
 
     def toppled(self, T_world_obj: np.ndarray, T_world_tcp: np.ndarray) -> np.ndarray:
         """The object's pose ``T_world_obj``, released with the hand at ``T_world_tcp``, turned
@@ -376,13 +379,15 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                 T[:3, :3] = R
                 T[:3, 3] = transform_points(T_bin, np.array([[X[i, j], Y[i, j], z_tcp]]))[0]
                 cost = float(c[i, j]) + abs(float(yaw)) * 1e-4
+                rest_z = dict(centre_z=float(centre_z[i, j]),
+                              top_z=float(centre_z[i, j] - pts[:, 2].mean() + pts[:, 2].max()))
                 if topple is None:
-                    out.append(PlacePose(T, cost))
+                    out.append(PlacePose(T, cost, **rest_z))
                 else:
                     u, d, s_p, z_p = topple
                     u_w = R_bin @ u
                     out.append(PlacePose(T, cost, push=d * u_w, pivot=R_bin @ np.array([s_p * u[0], s_p * u[1], z_p]),
-                                         axis=np.cross([0.0, 0.0, 1.0], u_w)))
+                                         axis=np.cross([0.0, 0.0, 1.0], u_w), **rest_z))
                     info["pushed"] += 1
                 if info["centre_z"] is None or centre_z[i, j] < info["centre_z"]:
                     info["centre_z"] = float(centre_z[i, j])
