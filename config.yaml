@@ -375,7 +375,7 @@ execution:
 
 run:
   prompt: ""                      # objects to pick (segmentation prompt; empty: all); --prompt overrides
-  max_attempts_per_object: 3      # attempts that moved the robot (a grasp tried) on one physical object before it is skipped
+  max_attempts_per_object: 3      # attempts that moved the robot (a grasp tried; a push is not one) on one physical object before it is skipped
   max_dry_attempts: 3             # attempts on one object that fail before the robot moves (no grasp, no plan) while the scene stays as it is; the object is tried again once the robot changed the scene
   max_attempts_per_object_in_all: 8 # attempts of any kind on one physical object before it is skipped
   max_attempts: 0                 # attempts in all (0: max_attempts_per_object_in_all x objects on the table)

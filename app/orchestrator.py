@@ -7,7 +7,7 @@
    (:func:`perception.segmentation.prompt.select`); every registered object, target or not,
    becomes a twin body (:func:`robot.bodies.make_body`) so that grasps and motions avoid it.
 2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
-   attempts that moved the robot, not yet attempted on its current perception *in the current
+   grasp attempts that moved the robot (a push is none), not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
    above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); of
    those clear of every neighbour by ``run.big_first_gap``, the biggest first (bin packing: large
@@ -97,7 +97,7 @@ class RunConfig:
     """The task runner's loop."""
 
     prompt: str = field(default="", metadata=spec(doc="objects to pick (segmentation prompt; empty: all); --prompt overrides"))
-    max_attempts_per_object: int = field(default=3, metadata=spec("", 1, 100, "attempts that moved the robot (a grasp tried) on one physical object before it is skipped"))
+    max_attempts_per_object: int = field(default=3, metadata=spec("", 1, 100, "attempts that moved the robot (a grasp tried; a push is not one) on one physical object before it is skipped"))
     max_dry_attempts: int = field(default=3, metadata=spec("", 1, 100, "attempts on one object that fail before the robot moves (no grasp, no plan) while the scene stays as it is; the object is tried again once the robot changed the scene"))
     max_attempts_per_object_in_all: int = field(default=8, metadata=spec("", 1, 1000, "attempts of any kind on one physical object before it is skipped"))
     max_attempts: int = field(default=0, metadata=spec("", 0, 10000, "attempts in all (0: max_attempts_per_object_in_all x objects on the table)"))
@@ -429,7 +429,9 @@ class Runner:
         return (t.target and not (t.placed or t.gone) and t.executed < rc.max_attempts_per_object
                 and dry < rc.max_dry_attempts and t.attempts < rc.max_attempts_per_object_in_all)
 
-    def _count_attempt(self, t: Track, moved: bool) -> None:
+    def _count_attempt(self, t: Track, moved: bool, pushed: bool = False) -> None:
+        if pushed:  # a push readies a grasp: bounded by run.max_pushes (and all attempts), not by grasps
+            return
         if moved:
             t.executed += 1
         else:
@@ -551,7 +553,8 @@ class Runner:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it
             res = AttemptResult(reason=f"error: {type(e).__name__}: {e}")
-        if any(st.name == "push_aside" for st in res.steps):
+        pushed = any(st.name == "push_aside" for st in res.steps)
+        if pushed:
             track.pushed += 1
         fell = res.reason.startswith(("dropped during the lift", "dropped during the transfer"))
         if fell and self.rc.drop_mass_factor > 1:
@@ -587,7 +590,7 @@ class Runner:
                "executed": bool(res.steps), "collisions": list(res.collisions),
                "success": res.placed and not res.collisions}
         self.attempt_rows.append(row)
-        self._count_attempt(track, moved=bool(res.steps))
+        self._count_attempt(track, moved=bool(res.steps), pushed=pushed)
         if res.steps:
             self.sequence += 1
         if res.placed:

@@ -412,6 +412,24 @@ def test_an_object_no_grasp_can_take_is_pushed_toward_the_middle_once_and_tried_
     assert np.linalg.norm(middle - after[:2]) < np.linalg.norm(middle - before[:2]) - 0.03, (before, after)
 
 
+def test_a_push_is_no_grasp_attempt_of_the_objects_allowance():
+    """A push readies a grasp: three pushes had used up a far mustard's three attempts and it was
+    never grasped where the last push left it. Pushes count in all attempts, grasps in both."""
+    from app.orchestrator import RunConfig, Runner, Track
+    r = object.__new__(Runner)
+    r.rc, r.sequence = RunConfig(max_attempts_per_object=3, max_attempts_per_object_in_all=8), 0
+    t = Track(0, np.zeros(2), object_id="obj_000", target=True)
+    for _ in range(3):
+        t.attempts += 1
+        r._count_attempt(t, moved=True, pushed=True)
+        r.sequence += 1
+    assert r._has_attempts_left(t) and t.executed == 0
+    for _ in range(3):
+        t.attempts += 1
+        r._count_attempt(t, moved=True)
+    assert not r._has_attempts_left(t) and t.executed == 3
+
+
 def test_where_the_hand_cannot_get_behind_an_object_it_drags_it_pressing_on_its_top(tmp_path, monkeypatch):
     """As above, with the push from behind out of reach (made so here: its start 2 m away): the
     closed hand comes down on the object's top, presses into it and drags it toward the middle;
