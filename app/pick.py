@@ -723,7 +723,8 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         return note
 
     plans = []
-    for goal, dist in _push_goals(mesh_world, toward_xy, twin.arm.T_world_base[:2, 3], run_config.push_distance):
+    for goal, dist in _push_goals(mesh_world, toward_xy, twin.arm.T_world_base[:2, 3], run_config.push_distance,
+                                  min_offset=run_config.push_min_offset):
         p = push_start(mesh_world, goal, pts, twin.scene.table_height, distance=dist,
                        min_offset=run_config.push_min_offset)
         if p is None:
@@ -781,12 +782,14 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
             else f"{verb}: to_prepush: {o.reason}")
 
 
-def _push_goals(mesh_world, toward_xy, robot_xy, distance: float, turn: float = 0.7):
+def _push_goals(mesh_world, toward_xy, robot_xy, distance: float, turn: float = 0.7, min_offset: float = 0.0):
     """(goal (x, y), distance) of the pushes tried, preferred first: toward ``toward_xy`` (the
     workspace's middle), toward the robot (what lies beyond reach comes within it fastest), the
     middle's direction turned ``turn`` rad either way (past a neighbour in the way); each the whole
-    ``distance``, then half of it. A goal toward the robot or a turned one lies as far off as the
-    middle, so the pushes stop short of it alike."""
+    ``distance``, then half of it. A turned goal lies as far off as the middle, so the pushes stop
+    short of it alike; the robot's at least ``distance`` + ``min_offset`` off, so that an object
+    near the middle whose grasps lie out of reach (a lying mustard's neck pointing away) still
+    comes nearer."""
     v = np.asarray(mesh_world.vertices, float)
     c = 0.5 * (v[:, :2].min(0) + v[:, :2].max(0))
     to_mid = np.asarray(toward_xy, float)[:2] - c
@@ -799,7 +802,8 @@ def _push_goals(mesh_world, toward_xy, robot_xy, distance: float, turn: float = 
     for a in (turn, -turn):
         ca, sa = np.cos(a), np.sin(a)
         dirs.append(np.array([ca * u[0] - sa * u[1], sa * u[0] + ca * u[1]]))
-    return [(c + w * gap, f * distance) for f in (1.0, 0.5) for w in dirs]
+    far = [gap, max(gap, distance + min_offset), gap, gap]
+    return [(c + w * r, f * distance) for f in (1.0, 0.5) for w, r in zip(dirs, far)]
 
 
 def _push_paths(validator: GraspValidator, p: PushPlan, q0: np.ndarray, lift: float, down_scene, scene,

@@ -98,3 +98,20 @@ def test_pushes_are_tried_toward_the_middle_the_robot_and_past_a_neighbour_then_
     assert [float(np.arccos(np.clip(d @ u, -1, 1))) for d in dirs[2:4]] == pytest.approx([0.7, 0.7])
     cross = [u[0] * d[1] - u[1] * d[0] for d in dirs[2:4]]  # turned anticlockwise, then clockwise
     assert cross[0] > 0 > cross[1]
+
+
+def test_an_object_near_the_middle_is_still_pushed_toward_the_robot():
+    """8 cm from the middle (under run.push_min_offset) no push goes toward it, but the push toward
+    the robot lies a whole push away: a lying mustard's neck beyond reach comes nearer."""
+    import trimesh
+    from app.pick import _push_goals, push_start
+    box = trimesh.creation.box([0.06, 0.10, 0.05])
+    box.apply_translation([0.51, -0.03, 0.775])
+    middle, robot = np.array([0.43, -0.03]), np.array([0.0, 0.0])
+    goals = _push_goals(box, middle, robot, 0.08, min_offset=0.1)
+    c = np.array([0.51, -0.03])
+    assert np.linalg.norm(goals[1][0] - c) == pytest.approx(0.18) and np.linalg.norm(goals[0][0] - c) == pytest.approx(0.08)
+    hand = np.array([[0.0, -0.01, 0.0], [0.0, 0.01, 0.0], [0.01, 0.0, 0.02]])
+    starts = [push_start(box, g, hand, 0.75, distance=d, min_offset=0.1) for g, d in goals]
+    assert starts[0] is None and starts[1] is not None
+    assert np.linalg.norm(starts[1].shift[:2]) == pytest.approx(0.08)
