@@ -63,9 +63,9 @@ from robot.arm import top_down
 from robot.planning import Trajectory
 from robot.steps import Step, StepOutcome, execute_step, total_duration
 
-#: Steps during which a robot contact with a body it does not hold counts as a collision.
 #: the reason's start of an attempt whose transfer stopped on the way, the object let go there
 TRANSFER_STOPPED = "transfer stopped short of the bin"
+#: Steps during which a robot contact with a body it does not hold counts as a collision.
 FREE_MOTION_STEPS = ("to_pregrasp", "to_prepush", "transfer", "lower_into_bin", "rise", "home")
 
 
