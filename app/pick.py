@@ -65,6 +65,9 @@ from robot.steps import Step, StepOutcome, execute_step, total_duration
 
 #: the reason's start of an attempt whose transfer stopped on the way, the object let go there
 TRANSFER_STOPPED = "transfer stopped short of the bin"
+#: rad, a transfer that ended this near its goal without settling there arrived (the load pressing
+#: on what lies in the bin), and is lowered from there
+ARRIVED_RAD = 0.1
 #: Steps during which a robot contact with a body it does not hold counts as a collision.
 FREE_MOTION_STEPS = ("to_pregrasp", "to_prepush", "transfer", "lower_into_bin", "rise", "home")
 
@@ -540,8 +543,11 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         state = gripper_state(world, execution_config)
         if not state.holding:
             lost_here()
-        # short of its end: a following error, or a slip read that the gripper took back
-        short = o.reason or ("the gripper read as not holding" if o.details.get("stopped_s") is not None else "")
+        # short of its end: a following error, or a slip read that the gripper took back; one that
+        # only did not settle at the goal (the load pressing on the pile) is there
+        arrived = float(o.details.get("final_error_rad", np.inf)) < ARRIVED_RAD
+        short = ("" if arrived else o.reason) or \
+            ("the gripper read as not holding" if o.details.get("stopped_s") is not None else "")
         return o, state, short
 
     o, state, short = carry(transfer)

@@ -287,8 +287,9 @@ def test_an_object_the_hand_lost_over_the_bin_is_claimed_placed_where_the_camera
             assert len(s["disagreements"]) == 1
 
 
-def _transfers_stop_short(monkeypatch, n_stops: int, fraction: float) -> None:
-    """The first ``n_stops`` transfers run ``fraction`` of their trajectory and report a following error."""
+def _transfers_stop_short(monkeypatch, n_stops: int, fraction: float, final_error: float = 0.5) -> None:
+    """The first ``n_stops`` transfers run ``fraction`` of their trajectory and report a following
+    error, ``final_error`` rad from their goal."""
     import app.pick
     from robot.planning import Trajectory
     from robot.steps import Step
@@ -303,6 +304,7 @@ def _transfers_stop_short(monkeypatch, n_stops: int, fraction: float) -> None:
         short = Trajectory(tr.times[:k], tr.positions[:k], 0 * tr.velocities[:k], 0 * tr.accelerations[:k], tr.method)
         o = real(world, Step.arm("transfer", short, carrying=step.carrying), *args, **kw)
         o.success, o.reason = False, "tracking error 0.400 rad > 0.3 rad (made so by the test)"
+        o.details["final_error_rad"] = final_error
         return o
     monkeypatch.setattr(app.pick, "execute_step", stopping)
 
@@ -318,6 +320,19 @@ def test_a_transfer_that_stops_on_the_way_is_planned_again_from_there(tmp_path, 
     names = [st["name"] for st in rec.object_json(oid, "trajectory.json")["steps"]]
     assert names.count("transfer") == 2 and names.index("lower_into_bin") > names.index("transfer") + 1
     assert any("planned again" in n for n in rec.object_json(oid, "outcome.json")["notes"])
+
+
+def test_a_transfer_that_only_did_not_settle_at_its_goal_arrived(tmp_path, monkeypatch):
+    """Not settled 0.02 rad from the goal (the load pressing on the pile): lowered from there, no
+    second transfer."""
+    _transfers_stop_short(monkeypatch, 1, 1.0, final_error=0.02)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert s["attempts"] == 1 and s["claimed_placed"] == 1 == s["truth_successes"]
+    names = [st["name"] for st in rec.object_json(rec.object_ids()[0], "trajectory.json")["steps"]]
+    assert names.count("transfer") == 1 and names[names.index("transfer") + 1] == "lower_into_bin"
 
 
 def test_a_transfer_that_stops_short_of_the_bin_twice_is_no_placement(tmp_path, monkeypatch):
