@@ -690,7 +690,7 @@ class Runner:
         if res.placed:
             self._check_placement(track, placed_oid, known)
         elif res.picked and res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED)):
-            self._check_drop(track, placed_oid, res)
+            self._check_drop(track, placed_oid, res, known)
 
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
         """After a claimed placement and a new perception: an object that appeared on the table
@@ -699,17 +699,8 @@ class Runner:
         is the placed object, fallen out of the bin or let go before it. The claim is revised (the
         attempt row, outcome.json with ``revised``, an event); the twin's bin body goes; the
         object is tried again as the new track."""
-        if any(t.gone and not known[t.id] for t in self.tracks if t.id in known and t.id != track.id):
-            return
-        placed = self.perceived[oid]
-        size = np.sort(placed.registered.mesh.extents)
-        for t in self.tracks:
-            if t.id in known or t.object_id is None:
-                continue
-            p = self.perceived[t.object_id]
-            other = np.sort(p.registered.mesh.extents)
-            if not same_colour(p, placed) or np.any(np.abs(other - size) > self.rc.fell_out_tolerance * size):
-                continue
+        t = self._seen_again(track, oid, known)
+        if t is not None:
             xy = np.round(np.asarray(t.xy, float), 3).tolist()
             reason = f"not in the bin: seen on the table at {xy} after the release (as {t.object_id}, object {t.id})"
             self._revise(track, oid, placed=False, reason=reason, row_reason=reason, outcome_reason=reason,
@@ -718,19 +709,35 @@ class Runner:
                 self.in_bin.discard(oid)
                 self.twin.remove_body(oid)
             track.placed, track.gone = False, True
-            return
 
-    def _check_drop(self, track: Track, oid: str, res: AttemptResult) -> None:
+    def _seen_again(self, track: Track, oid: str, known: dict[int, bool]) -> Track | None:
+        """The track that appeared on the table where none was (not in ``known``, while no known
+        one went missing: not a neighbour pushed away) with the colour and size of ``oid``
+        (sorted extents within ``run.fell_out_tolerance``): the object itself, seen again."""
+        if any(t.gone and not known[t.id] for t in self.tracks if t.id in known and t.id != track.id):
+            return None
+        placed = self.perceived[oid]
+        size = np.sort(placed.registered.mesh.extents)
+        for t in self.tracks:
+            if t.id in known or t.object_id is None:
+                continue
+            p = self.perceived[t.object_id]
+            other = np.sort(p.registered.mesh.extents)
+            if same_colour(p, placed) and np.all(np.abs(other - size) <= self.rc.fell_out_tolerance * size):
+                return t
+        return None
+
+    def _check_drop(self, track: Track, oid: str, res: AttemptResult, known: dict[int, bool]) -> None:
         """After a drop during the transfer (or a transfer stopped on the way, the object let go
         there) and a new perception: when the object is no longer on
-        the table (its track gone) and the part of the bin the camera sees changed by at least
+        the table (its track gone, and no new one of its colour and size, :meth:`_seen_again`) and the part of the bin the camera sees changed by at least
         ``run.bin_drop_pixels``, or the gripper lost it with all of it (as the twin held it) over the
         bin's floor (``run.drop_over_bin`` inside the walls; the camera sees half the bin), it fell
         into the bin on the way: the claim is revised to placed
         (the attempt row, outcome.json with ``revised``, an event) and the object is not tried
         again; the attempt stays no success (a drop). It is no body of the twin (where it lies is
         not known)."""
-        if not track.gone:
+        if not track.gone or self._seen_again(track, oid, known) is not None:  # it fell on the table
             return
         seen = bool(self.rc.bin_drop_pixels) and (res.bin_change_px or 0) >= self.rc.bin_drop_pixels
         box = res.dropped_box

@@ -287,6 +287,39 @@ def test_an_object_the_hand_lost_over_the_bin_is_claimed_placed_where_the_camera
             assert len(s["disagreements"]) == 1
 
 
+def test_an_object_the_hand_lost_over_the_bin_but_seen_on_the_table_is_no_placement(tmp_path, monkeypatch):
+    """Lost over the bin (made so) but lying on the table afterwards, a new track of its colour and
+    size (made so: put back on the table 10 cm from where it stood): no placement; tried again and
+    placed."""
+    import app.orchestrator as orchestrator
+    real, calls = orchestrator.attempt, []
+
+    def dropped_back_on_the_table(world, twin, target, **kw):
+        name = next(iter(world.objects))
+        T0 = world.object_pose(name)
+        res = real(world, twin, target, **kw)
+        calls.append(target)
+        if res.placed and len(calls) == 1:
+            T = T0.copy()  # 10 cm from where it stood, toward the workspace's middle: a new track
+            middle = np.array([np.mean(world.config.world.workspace_x), np.mean(world.config.world.workspace_y)])
+            T[:2, 3] += 0.1 * (middle - T0[:2, 3]) / np.linalg.norm(middle - T0[:2, 3])
+            world.set_object_pose(name, T)
+            world.step(60)
+            res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
+            res.dropped_at = world.scene.T_world_bin[:3, 3] + [0.0, 0.0, 0.2]
+            res.dropped_box = res.dropped_at[:2] + np.array([[-0.04, -0.04], [0.04, 0.04]])
+        return res
+    monkeypatch.setattr(orchestrator, "attempt", dropped_back_on_the_table)
+    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    first = rec.object_json(calls[0], "outcome.json")
+    assert not first["placed"] and "revised" not in first
+    assert len(calls) == 2 and s["claimed_placed"] == 1 == s["truth_successes"] and s["disagreements"] == []
+
+
 def _transfers_stop_short(monkeypatch, n_stops: int, fraction: float, final_error: float = 0.5) -> None:
     """The first ``n_stops`` transfers run ``fraction`` of their trajectory and report a following
     error, ``final_error`` rad from their goal."""
