@@ -129,7 +129,6 @@ class RunConfig:
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
-    drop_over_bin: float = field(default=0.0, metadata=spec("m", -1.0, 0.5, "after a drop during the transfer, an object no longer seen on the table that the hand lost with all of it (as the twin held it) over the bin's floor, this far inside its walls, fell into the bin (where the camera may not see it): claimed placed (negative: never)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
@@ -731,23 +730,15 @@ class Runner:
         """After a drop during the transfer (or a transfer stopped on the way, the object let go
         there) and a new perception: when the object is no longer on
         the table (its track gone, and no new one of its colour and size, :meth:`_seen_again`) and the part of the bin the camera sees changed by at least
-        ``run.bin_drop_pixels``, or the gripper lost it with all of it (as the twin held it) over the
-        bin's floor (``run.drop_over_bin`` inside the walls; the camera sees half the bin), it fell
-        into the bin on the way: the claim is revised to placed
+        ``run.bin_drop_pixels``, it fell into the bin on the way: the claim is revised to placed
         (the attempt row, outcome.json with ``revised``, an event) and the object is not tried
         again; the attempt stays no success (a drop). It is no body of the twin (where it lies is
         not known)."""
         if not track.gone or self._seen_again(track, oid, known) is not None:  # it fell on the table
             return
-        seen = bool(self.rc.bin_drop_pixels) and (res.bin_change_px or 0) >= self.rc.bin_drop_pixels
-        box = res.dropped_box
-        over = (box is not None and self.rc.drop_over_bin >= 0
-                and all(self.world.scene.over_bin([x, y, 0.0], self.rc.drop_over_bin) for x in box[:, 0] for y in box[:, 1]))
-        if not (seen or over):
+        if not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
             return
-        where = (f"the bin changed by {res.bin_change_px} px" if seen else
-                 f"the hand lost it with all of it over the bin, at ({res.dropped_at[0]:.2f}, {res.dropped_at[1]:.2f})")
-        reason = f"fell into the bin during the transfer (not seen on the table; {where})"
+        reason = f"fell into the bin during the transfer (not seen on the table; the bin changed by {res.bin_change_px} px)"
         # the row keeps the drop as its reason (in the bin, but no success); outcome.json, a
         # placement, has none and notes the revision
         self._revise(track, oid, placed=True, reason=reason, row_reason=res.reason, outcome_reason="",

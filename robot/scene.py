@@ -42,13 +42,6 @@ class StaticScene:
         """truth.json's "bin": {position, orientation_xyzw, inner_extents}."""
         return {**pose_dict(self.T_world_bin), "inner_extents": [float(v) for v in self.bin_inner_extents]}
 
-    def over_bin(self, point, margin: float = 0.0) -> bool:
-        """Whether ``point`` (3,) lies over the bin's floor, at least ``margin`` (m) inside its walls
-        (at any height)."""
-        local = np.linalg.inv(self.T_world_bin) @ np.append(np.asarray(point, float)[:3], 1.0)
-        half = self.bin_inner_extents[:2] / 2 - margin
-        return bool(np.all(np.abs(local[:2]) <= half))
-
     def inside_bin(self, position) -> bool:
         """Whether a world point lies inside the bin's inner volume (from 5 cm below its floor,
         where an object's origin may sit, to 5 cm above its rim)."""

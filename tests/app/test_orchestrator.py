@@ -253,44 +253,10 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
             assert not outcome["placed"] and "revised" not in outcome
 
 
-def test_an_object_the_hand_lost_over_the_bin_is_claimed_placed_where_the_camera_saw_no_change(tmp_path, monkeypatch):
-    """A drop during the transfer (made so) whose object is gone from the table while the camera's
-    part of the bin did not change (made so): claimed placed when the gripper lost it with all of
-    it over the bin's floor, not when it lost it over the table."""
-    import app.orchestrator as orchestrator
-    real = orchestrator.attempt
-    where = {}
-
-    def dropped_on_the_way(world, twin, target, **kw):
-        res = real(world, twin, target, **kw)
-        if res.placed:
-            res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
-            res.dropped_at = where["at"](world)
-            res.dropped_box = res.dropped_at[:2] + np.array([[-0.04, -0.04], [0.04, 0.04]])
-        return res
-    monkeypatch.setattr(orchestrator, "attempt", dropped_on_the_way)
-    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
-    for name, at, revised in (("bin", lambda w: w.scene.T_world_bin[:3, 3] + [0.05, 0.03, 0.2], True),
-                              ("table", lambda w: np.array([0.45, 0.0, 0.95]), False)):
-        where["at"] = at
-        out = tmp_path / name
-        assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
-        rec = SessionReader(out)
-        s = rec.summary()
-        outcome = rec.object_json(rec.object_ids()[0], "outcome.json")
-        assert len(outcome["dropped_at"]["tcp"]) == 3 and np.shape(outcome["dropped_at"]["object_xy"]) == (2, 2)
-        assert s["truth_successes"] == 1 and s["claimed_placed"] == int(revised), s["failures"]
-        assert outcome["placed"] is revised
-        if revised:
-            assert "all of it over the bin" in outcome["notes"][-1] and s["disagreements"] == []
-        else:
-            assert len(s["disagreements"]) == 1
-
-
-def test_an_object_the_hand_lost_over_the_bin_but_seen_on_the_table_is_no_placement(tmp_path, monkeypatch):
-    """Lost over the bin (made so) but lying on the table afterwards, a new track of its colour and
-    size (made so: put back on the table 10 cm from where it stood): no placement; tried again and
-    placed."""
+def test_a_dropped_object_seen_on_the_table_again_is_no_placement_whatever_the_bin_shows(tmp_path, monkeypatch):
+    """A drop during the transfer (made so) while the camera's part of the bin changed (made so),
+    the object lying on the table afterwards, a new track of its colour and size (made so: put
+    back on the table 10 cm from where it stood): no placement; tried again and placed."""
     import app.orchestrator as orchestrator
     real, calls = orchestrator.attempt, []
 
@@ -306,11 +272,9 @@ def test_an_object_the_hand_lost_over_the_bin_but_seen_on_the_table_is_no_placem
             world.set_object_pose(name, T)
             world.step(60)
             res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
-            res.dropped_at = world.scene.T_world_bin[:3, 3] + [0.0, 0.0, 0.2]
-            res.dropped_box = res.dropped_at[:2] + np.array([[-0.04, -0.04], [0.04, 0.04]])
         return res
     monkeypatch.setattr(orchestrator, "attempt", dropped_back_on_the_table)
-    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
+    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 5000)
     out = tmp_path / "s"
     assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
     rec = SessionReader(out)
