@@ -20,9 +20,8 @@ stays from the nearest wall along each axis (a corner costs nothing), or along t
 from the long wall away from the robot: deep first, packed into the back corners and along the
 back wall, so that the middle and the front stay free for what comes later (a hammer lying along
 the bin) and the hand does not pass over what it placed. Where the object's centre would rest
-above the rim on a full bin's pile (its bottom above half the bin's depth) the walls no longer
-hold it and the term turns round: how close the footprint comes to any wall costs, so it goes
-down in the middle of the pile; one standing tall from deep in the bin stays by the walls. How far
+above the rim (on a full bin's pile) the walls no longer hold it and the term turns round: how
+close the footprint comes to any wall costs, so it goes down in the middle of the pile. How far
 its top would stand above the rim costs too (``top_weight``: a cracker box left standing in a
 corner is the tower a hammer later lies on, out of the bin), and a centre more than
 ``centre_limit`` above the rim, or a centre outside the box of the footprint's cells that would
@@ -314,11 +313,8 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         centre_z = rest + float(pts[:, 2].mean())
         area = float(np.prod(hi - lo))  # the footprint's box along the bin's axes: square to the walls
         # the walls hold what rests below their top; an object left on the pile above it slides or
-        # tips over the wall it lies against: there the middle, away from every wall, costs least.
-        # One standing tall from deep in the bin (a chips can on the floor, its centre just over the
-        # rim) is held by them: beside a wall it cannot lean far, in the middle it tips over one
-        on_pile = (centre_z > rim) & (rest + float(pts[:, 2].min()) > rim / 2)
-        wall_cost = np.where(on_pile, middle, np.maximum(walls[0], 0) + np.maximum(walls[1], 0))
+        # tips over the wall it lies against: there the middle, away from every wall, costs least
+        wall_cost = np.where(centre_z > rim, middle, np.maximum(walls[0], 0) + np.maximum(walls[1], 0))
         # what stands above the rim is the pile the next objects come down on (a standing box left
         # as a tower under a hammer); a centre above ``centre_limit`` over the rim is no longer in the bin
         above = np.maximum(np.where(np.isfinite(rest), rest, 0.0) + float(pts[:, 2].max()) - rim, 0.0)

@@ -294,20 +294,3 @@ def test_an_object_does_not_rest_on_supports_to_one_side_of_its_centre(scene, mo
     (best, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
     c = centre(best)
     assert abs(c[0]) > hx - edge + 0.005 or abs(c[1]) > hy - edge + 0.005, c
-
-
-def test_a_tall_can_standing_on_the_floor_goes_into_a_back_corner_not_the_middle(scene):
-    """The chips can standing on the floor has its centre just over the rim (12.6 cm): not on a
-    pile, the walls hold it, so it goes beside them, into a back corner, where it cannot lean far
-    (it had gone to the middle, as on a pile, and one tipped out over a wall)."""
-    pts, T = _held_can(scene)
-    (best, *_), info = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), yaws=YAWS,
-                                   clearance=0.03, robot_xy=[0.0, 0.0])
-    assert info["centre_z"] > scene.bin_inner_extents[2]
-    c = _to_bin(scene, best.T_world_tcp)[:, 3]
-    half = scene.bin_inner_extents[:2] / 2
-    r = CAN[0]
-    gap = half - np.abs(c[:2]) - r  # from the footprint to the nearest walls
-    assert np.all(gap < 0.03), gap
-    robot_side = np.sign((np.linalg.inv(scene.T_world_bin) @ [0.0, 0.0, scene.T_world_bin[2, 3], 1.0])[1])
-    assert np.sign(c[1]) == -robot_side  # the long wall away from the robot
