@@ -688,7 +688,8 @@ class Runner:
         self.perceive_all()
         if res.placed:
             self._check_placement(track, placed_oid, known)
-        elif res.picked and res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED)):
+        elif res.picked and (res.left_on_way_home
+                             or res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED))):
             self._check_drop(track, placed_oid, res, known)
 
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
@@ -730,15 +731,19 @@ class Runner:
         """After a drop during the transfer (or a transfer stopped on the way, the object let go
         there) and a new perception: when the object is no longer on
         the table (its track gone, and no new one of its colour and size, :meth:`_seen_again`) and the part of the bin the camera sees changed by at least
-        ``run.bin_drop_pixels``, it fell into the bin on the way: the claim is revised to placed
+        ``run.bin_drop_pixels``, it fell into the bin on the way; so did one wedged in the open hand
+        after the release that was gone from it at home (in the records, three of three): the claim is revised to placed
         (the attempt row, outcome.json with ``revised``, an event) and the object is not tried
         again; the attempt stays no success (a drop). It is no body of the twin (where it lies is
         not known)."""
         if not track.gone or self._seen_again(track, oid, known) is not None:  # it fell on the table
             return
-        if not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
+        if res.left_on_way_home:  # let go over the bin, wedged in the open hand, and gone from it at home
+            reason = "fell into the bin on the way home (wedged in the open hand after the release; not seen on the table)"
+        elif not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
             return
-        reason = f"fell into the bin during the transfer (not seen on the table; the bin changed by {res.bin_change_px} px)"
+        else:
+            reason = f"fell into the bin during the transfer (not seen on the table; the bin changed by {res.bin_change_px} px)"
         # the row keeps the drop as its reason (in the bin, but no success); outcome.json, a
         # placement, has none and notes the revision
         self._revise(track, oid, placed=True, reason=reason, row_reason=res.reason, outcome_reason="",

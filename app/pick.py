@@ -206,6 +206,7 @@ class AttemptResult:
     dropped_at: np.ndarray | None = None  # (3,) the TCP where the gripper lost (or let go of) it short of the bin
     dropped_box: np.ndarray | None = None  # (2, 2) world x, y min and max of the object there, as believed
     place_predicted: dict | None = None  # the chosen place's predicted rest: centre_m, top_m above the bin's floor
+    left_on_way_home: bool = False  # wedged in the open hand after the release, gone from it at home
     notes: list = field(default_factory=list)
 
     @property
@@ -622,10 +623,16 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                          f"closed): opened again")
         run(Step.gripper("open"))
         after = gripper_state(world, execution_config)
-    if after.holding_body is not None or after.holding:  # wedged between the open fingers: came up with them
+    stayed = after.holding_body is not None or after.holding
+    if stayed:  # wedged between the open fingers: came up with them
         out.placed = False
         out.reason = "the object stayed in the hand after the release"
     go_home(exclude=(target,))
+    if stayed and not gripper_state(world, execution_config).holding:
+        # it left the hand on the way, which starts over the bin (where it fell, as far as records
+        # tell): judged like a drop by what the next frame shows
+        out.left_on_way_home = True
+        out.notes.append("it left the hand on the way home")
     if out.collisions:
         out.reason = "collision: " + out.collisions[0]
     return out

@@ -253,6 +253,33 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
             assert not outcome["placed"] and "revised" not in outcome
 
 
+def test_an_object_wedged_in_the_open_hand_that_left_it_on_the_way_home_is_claimed_placed(tmp_path, monkeypatch):
+    """Wedged in the open hand after the release (made so), gone from it at home and not seen on
+    the table (it is in the bin): claimed placed, though the camera's part of the bin did not
+    change (made so); still in the hand at home (made so), it stays no placement."""
+    import app.orchestrator as orchestrator
+    real = orchestrator.attempt
+    left = {}
+
+    def wedged(world, twin, target, **kw):
+        res = real(world, twin, target, **kw)
+        if res.placed:
+            res.placed, res.reason = False, "the object stayed in the hand after the release (made so by the test)"
+            res.left_on_way_home = left["home"]
+        return res
+    monkeypatch.setattr(orchestrator, "attempt", wedged)
+    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
+    for gone in (True, False):
+        left["home"] = gone
+        out = tmp_path / f"s{gone}"
+        assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+        rec = SessionReader(out)
+        s = rec.summary()
+        outcome = rec.object_json(rec.object_ids()[0], "outcome.json")
+        assert s["truth_successes"] == 1 and outcome["placed"] is gone
+        assert (s["disagreements"] == []) is gone and s["claimed_placed"] == int(gone)
+
+
 def test_a_dropped_object_seen_on_the_table_again_is_no_placement_whatever_the_bin_shows(tmp_path, monkeypatch):
     """A drop during the transfer (made so) while the camera's part of the bin changed (made so),
     the object lying on the table afterwards, a new track of its colour and size (made so: put
