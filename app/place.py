@@ -330,7 +330,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         Rb = R_bin.T @ R  # TCP axes in the bin frame
         po = obj_tcp @ Rb.T
         oc, ol = _profile(obj_low @ Rb.T, bmap.cell)
-        rest = _rest(bmap.obj, oc, ol, np.inf, window)
+        rest = own = _rest(bmap.obj, oc, ol, np.inf, window)
         hand_rest = None
         if len(hand_low):
             hc, hl = _profile(hand_low @ Rb.T, bmap.cell)
@@ -340,7 +340,8 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
             continue
         info["fits"] += 1
         centre = po[:, :2].mean(0) / bmap.cell  # where its weight acts, in cells from the TCP
-        steady = _supported(bmap.obj, oc, ol, rest, centre, np.inf, window, margin=SUPPORT_MARGIN / bmap.cell)
+        # borne where it comes to rest itself: where the fingers touch down first, it drops from there
+        steady = _supported(bmap.obj, oc, ol, own, centre, np.inf, window, margin=SUPPORT_MARGIN / bmap.cell)
         variants = [(None, po) + score(rest, po, steady)]
         closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False

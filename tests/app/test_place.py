@@ -152,6 +152,9 @@ def test_the_fingers_touch_down_first_where_they_reach_below_the_object(scene):
                                  clearance=0.03)
     # the fingertips are 0.055 below the TCP, the box's bottom 0.01: the box stops 4.5 cm up
     assert info["centre_z"] == pytest.approx(0.045 + 0.03, abs=0.003)
+    # let go there it comes down flat on the empty floor: nothing to tip off
+    from app.place import TIPPING_COST
+    assert poses[0].cost < TIPPING_COST
 
 
 def test_an_object_wider_than_the_bin_has_no_pose(scene):
