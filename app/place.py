@@ -176,17 +176,24 @@ def _lowest(points: np.ndarray, down: np.ndarray, cell: float) -> np.ndarray:
     return points[order[first]]
 
 
+def _shifted(grid: np.ndarray, cells: np.ndarray, pad_value: float, window: tuple[slice, slice] | None):
+    """The TCP cells looked at (``window``, else all of ``grid``) and, per profile cell (di, dj),
+    the part of ``grid`` under it from each of them (padded with ``pad_value``), lazily."""
+    pad = int(np.abs(cells).max()) if len(cells) else 0
+    G = np.pad(grid, pad, constant_values=pad_value)
+    wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+    views = (G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] for di, dj in cells)
+    return (wi, wj), views
+
+
 def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float,
           window: tuple[slice, slice] | None = None) -> np.ndarray:
     """For every TCP cell of ``grid`` (in ``window``, else all; -inf outside it), the TCP's height
     when the profile (cells, low) touches down."""
-    pad = int(np.abs(cells).max()) if len(cells) else 0
-    G = np.pad(grid, pad, constant_values=pad_value)
-    wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+    (wi, wj), views = _shifted(grid, cells, pad_value, window)
     part = np.full((wi.stop - wi.start, wj.stop - wj.start), -np.inf)
-    for (di, dj), b in zip(cells, low):
-        np.maximum(part, G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] - b,
-                   out=part)
+    for under, b in zip(views, low):
+        np.maximum(part, under - b, out=part)
     out = np.full(grid.shape, -np.inf)
     out[wi, wj] = part
     return out
@@ -199,14 +206,11 @@ def _supported(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, rest: np.nd
     its ``centre`` (2,) (cells, from the TCP: where its weight acts) ``margin`` (cells) inside the
     box of the cells that bear it (those within ``tol`` of touching): False where it would tip off
     one side."""
-    pad = int(np.abs(cells).max()) if len(cells) else 0
-    G = np.pad(grid, pad, constant_values=pad_value)
-    wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
+    (wi, wj), views = _shifted(grid, cells, pad_value, window)
     r = rest[wi, wj]
-    shape = r.shape
-    lo, hi = np.full((2, *shape), np.inf), np.full((2, *shape), -np.inf)
-    for (di, dj), b in zip(cells, low):
-        bears = G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] - b >= r - tol
+    lo, hi = np.full((2, *r.shape), np.inf), np.full((2, *r.shape), -np.inf)
+    for (di, dj), under, b in zip(cells, views, low):
+        bears = under - b >= r - tol
         for k, d in enumerate((di, dj)):
             lo[k] = np.where(bears, np.minimum(lo[k], d), lo[k])
             hi[k] = np.where(bears, np.maximum(hi[k], d), hi[k])
