@@ -729,13 +729,13 @@ class Runner:
 
     def _check_drop(self, track: Track, oid: str, res: AttemptResult, known: dict[int, bool]) -> None:
         """After a drop during the transfer (or a transfer stopped on the way, the object let go
-        there) and a new perception: when the object is no longer on
-        the table (its track gone, and no new one of its colour and size, :meth:`_seen_again`) and the part of the bin the camera sees changed by at least
-        ``run.bin_drop_pixels``, it fell into the bin on the way; so did one wedged in the open hand
-        after the release that was gone from it at home (in the records, three of three): the claim is revised to placed
-        (the attempt row, outcome.json with ``revised``, an event) and the object is not tried
-        again; the attempt stays no success (a drop). It is no body of the twin (where it lies is
-        not known)."""
+        there) and a new perception: when the object is no longer on the table (its track gone,
+        and no new one of its colour and size, :meth:`_seen_again`) and the part of the bin the
+        camera sees changed by at least ``run.bin_drop_pixels``, it fell into the bin on the way;
+        so did one wedged in the open hand after the release that was gone from it at home (in
+        the records, three of three). The claim is revised to placed (the attempt row,
+        outcome.json with ``revised``, an event) and the object is not tried again; the attempt
+        stays no success (a drop). It is no body of the twin (where it lies is not known)."""
         if not track.gone or self._seen_again(track, oid, known) is not None:  # it fell on the table
             return
         if res.left_on_way_home:  # let go over the bin, wedged in the open hand, and gone from it at home

@@ -306,9 +306,8 @@ class World(Simulation):
     def _clear_of_bin(self, obj: PlacedObject, gap: float) -> None:
         """Move the object (a long one near the workspace's edge reaches the bin) horizontally away
         from the bin's outside until it is ``gap`` (m) clear of it; untouched when it is already."""
-        bodies = [body for name, body in self.static_ids.items() if name != "table"]
         for _ in range(3):
-            pts = [p for body in bodies for p in self.client.getClosestPoints(obj.body, body, gap)]
+            pts = [p for body in self._bin_bodies() for p in self.client.getClosestPoints(obj.body, body, gap)]
             if not pts:
                 return
             p = min(pts, key=lambda p: p[8])
@@ -321,10 +320,13 @@ class World(Simulation):
             T[:3, 3] += away / np.linalg.norm(away) * (gap - p[8] + 1e-3)
             self.set_object_pose(obj.name, T)
 
+    def _bin_bodies(self) -> list[int]:
+        """The bin's floor and walls (every static body but the table)."""
+        return [body for name, body in self.static_ids.items() if name != "table"]
+
     def _near_bin(self, obj: PlacedObject, distance: float) -> bool:
         """Whether the object comes within ``distance`` (m) of the bin's floor or walls."""
-        return any(self.client.getClosestPoints(obj.body, body, distance)
-                   for name, body in self.static_ids.items() if name != "table")
+        return any(self.client.getClosestPoints(obj.body, body, distance) for body in self._bin_bodies())
 
     # ------------------------------------------------------------------ truth
     def record_poses(self, frame_id: str) -> None:
