@@ -13,7 +13,9 @@
    those clear of every neighbour by ``run.big_first_gap``, the biggest first (bin packing: large
    ones fill the floor), then the rest, most free-standing first (largest horizontal gap to its
    nearest neighbour). A failed object
-   waits while others are tried. An attempt that fails before the robot moves (no grasp clears
+   waits while others are tried; one whose push toward the middle had no room for its whole
+   length (a neighbour where it would go) and was left undone goes after all the others
+   (:func:`app.pick.push_aside`'s ``wait``), until they are picked or tried in the scene. An attempt that fails before the robot moves (no grasp clears
    the neighbours, none reachable, no plan) says as much about the scene as about the object: it
    counts against ``run.max_dry_attempts`` only while the scene stays as it is, and the object is
    tried again once the robot has changed the scene (any attempt that moved it), on its current
@@ -168,6 +170,7 @@ class Track:
     dry: int = 0  # attempts that failed before the robot moved, in the scene ``dry_scene``
     dry_scene: int = -1  # the scene (Runner.sequence: executed attempts so far) of those
     pushed: int = 0  # times pushed toward the middle (run.push_distance, at most run.max_pushes)
+    waiting: bool = False  # its last attempt left a short push undone for neighbours: tried after the others
     heavier: float = 1.0  # the twin's mass guess is raised by this after drops (run.drop_mass_factor)
     placed: bool = False
     gone: bool = False
@@ -442,15 +445,15 @@ class Runner:
 
         def key(t: Track):
             if t.object_id is None:
-                return (True, True, True, 0.0)
+                return (True, True, True, True, 0.0)
             # free-standing objects first: grasps meet fewer neighbours, and taking them frees space;
             # of those clear of every neighbour by run.big_first_gap, the biggest first (they fill
             # the bin's floor, lying, before the small ones that fit in the gaps and on top)
             gap = self._clearance(t.object_id)
             if self.rc.big_first_gap > 0 and gap >= self.rc.big_first_gap:
-                return (False, self._blocked(t.object_id), False,
+                return (False, t.waiting, self._blocked(t.object_id), False,
                         -float(np.prod(self.perceived[t.object_id].registered.mesh.extents)))
-            return (False, self._blocked(t.object_id), True, -round(gap, 2))
+            return (False, t.waiting, self._blocked(t.object_id), True, -round(gap, 2))
         return sorted(out, key=key)
 
     def _clearance(self, oid: str) -> float:
@@ -547,7 +550,9 @@ class Runner:
                           # only where it can help: the check for hidden grasps meshes the target exactly
                           refine=(lambda: self._refine(oid)) if self._can_refine(oid) else None,
                           push_toward=(None if track.pushed >= self.rc.max_pushes or not self.rc.push_distance
-                                       else self._middle))
+                                       else self._middle),
+                          # a short push waits while others may be picked first and make room
+                          push_wait=any(t is not track and t.object_id for t in self.candidates()))
         except KeyboardInterrupt:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it
@@ -555,6 +560,7 @@ class Runner:
         pushed = any(st.name == "push_aside" for st in res.steps)
         if pushed:
             track.pushed += 1
+        track.waiting = res.push_waits
         fell = res.reason.startswith(("dropped during the lift", "dropped during the transfer"))
         if fell and self.rc.drop_mass_factor > 1:
             track.heavier *= self.rc.drop_mass_factor  # it fell from the hand: heavier than the twin thought

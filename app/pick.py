@@ -207,6 +207,7 @@ class AttemptResult:
     dropped_box: np.ndarray | None = None  # (2, 2) world x, y min and max of the object there, as believed
     place_predicted: dict | None = None  # the chosen place's predicted rest: centre_m, top_m above the bin's floor
     left_on_way_home: bool = False  # wedged in the open hand after the release, gone from it at home
+    push_waits: bool = False  # a push was due but neighbours left room for only a short one: it waits for them
     notes: list = field(default_factory=list)
 
     @property
@@ -345,7 +346,8 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
             sampler_config, mesh_world, run_config, execution_config: ExecutionConfig,
             rng: np.random.Generator, progress=lambda m: None,
-            refine: Callable[[], str | None] | None = None, push_toward=None) -> AttemptResult:
+            refine: Callable[[], str | None] | None = None, push_toward=None,
+            push_wait: bool = False) -> AttemptResult:
     """Try to pick the twin body ``target`` and place it in the bin (module notes).
 
     ``refine``: decomposes the target's twin body again, finer, returning a note (None when it
@@ -419,8 +421,9 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         if blocked and push_toward is not None and run_config.push_distance > 0:
             note = push_aside(world, twin, target, mesh_world, push_toward, planner=planner, validator=validator,
                               run_config=run_config, plan=plan, run=run, go_home=go_home, timings=timings,
-                              planned=out.planned)
+                              planned=out.planned, wait=push_wait)
             out.notes.append(note)
+            out.push_waits = note.startswith(PUSH_WAITS)
             if out.steps:
                 out.reason = f"{reason}; {note}"
         return out
@@ -640,6 +643,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
 #: m, a push may leave an object this far outside the calibrated workspace (perception looks 5 cm beyond it)
 PUSH_EDGE = 0.04
+#: how push_aside's note begins where it waited rather than push a short way past a neighbour
+PUSH_WAITS = "push waits"
 
 
 @dataclass
@@ -719,12 +724,18 @@ def drag_start(mesh_world, toward_xy, hand_tcp: np.ndarray, *, distance: float, 
 
 
 def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: MotionPlanner, validator: GraspValidator,
-               run_config, plan, run, go_home, timings: dict, planned: list) -> str:
+               run_config, plan, run, go_home, timings: dict, planned: list, wait: bool = False) -> str:
     """Push ``target`` along the table toward ``toward_xy`` (:func:`push_start`) with the closed
     hand: planned to above the start, straight down, the straight push, straight up, home. Checked
     in the twin first: the hand's ways (clear of everything, the target but for the push itself),
     and the object where it would be pushed to (clear of the bin and the other bodies). Returns
-    what happened, for the attempt's notes; executes nothing when a check fails."""
+    what happened, for the attempt's notes; executes nothing when a check fails.
+
+    ``wait``: where a whole push has no room for a neighbour where the object would go (they may
+    be picked first) and only a short one is free, nothing is done and the note begins with
+    :data:`PUSH_WAITS` (a short push spends one of ``run.max_pushes`` for half the way; a far
+    mustard boxed in by two neighbours used up all three and stayed out of reach when they had
+    gone)."""
     t = time.perf_counter()
     hand = validator.gripper
     closed = hand.closed_drive
@@ -735,7 +746,7 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         timings["planning"] += 1000 * (time.perf_counter() - t)
         return note
 
-    plans = []
+    plans, whole = [], []
     for goal, dist in _push_goals(mesh_world, toward_xy, twin.arm.T_world_base[:2, 3], run_config.push_distance,
                                   min_offset=run_config.push_min_offset):
         p = push_start(mesh_world, goal, pts, twin.scene.table_height, distance=dist,
@@ -746,13 +757,15 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         if run_config.drag_press > 0:  # where the hand cannot get behind the object (beyond reach, a neighbour)
             plans.append(drag_start(mesh_world, goal, pts, distance=dist, min_offset=run_config.push_min_offset,
                                     press=run_config.drag_press))
+        whole += [dist >= run_config.push_distance] * (len(plans) - len(whole))
     if not plans:
         return done("push: the object lies in the middle already")
     q0 = world.arm.q()
     env, full, _ = validator.scenes(twin, target)  # without and with the target, grown by the validation margin
     whys, best = {}, None
     w = twin.config.world
-    for p in plans:
+    neighbours = set()  # the twin's bodies where a whole push would put the object
+    for p, full_length in zip(plans, whole):
         kind = "drag" if p.drag else "push"
         T_body = twin.body_pose(target).copy()
         T_body[:3, 3] += p.shift
@@ -762,6 +775,11 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
             whys.setdefault(f"{kind}: it would leave the workspace", None)  # where perception looks
             continue
         blocking = twin.meets(target, T_body)
+        if full_length:
+            neighbours.update(set(blocking) & set(twin.names))
+        if wait and neighbours and not full_length:
+            return done(f"{PUSH_WAITS}: a whole push has no room ({', '.join(sorted(neighbours))} in the way); "
+                        "tried again after the others")
         if blocking:
             whys.setdefault(f"{kind}: no room where it would go ({', '.join(blocking)})", None)
             continue

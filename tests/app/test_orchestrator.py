@@ -616,3 +616,22 @@ def test_of_the_objects_clear_of_their_neighbours_the_biggest_is_taken_first():
     assert [t.object_id for t in r.candidates()] == ["big", "mid", "small", "boxed"]
     r.rc = RunConfig(big_first_gap=0.0)
     assert [t.object_id for t in r.candidates()] == ["small", "mid", "big", "boxed"]
+
+
+def test_an_object_whose_push_waits_is_tried_after_the_others():
+    """A push left undone for a neighbour in the way (app.pick.push_aside's ``wait``) puts the
+    object after every other candidate, however big or free-standing it is."""
+    from types import SimpleNamespace
+    from app.orchestrator import RunConfig, Runner, Track
+    r = object.__new__(Runner)
+    r.rc, r.sequence, r.attempted = RunConfig(), 0, set()
+    tracks = [Track(i, np.zeros(2), object_id=f"obj_{i:03d}", target=True) for i in range(3)]
+    r.tracks = tracks
+    size = {"obj_000": 0.3, "obj_001": 0.1, "obj_002": 0.2}
+    r.perceived = {o: SimpleNamespace(registered=SimpleNamespace(mesh=SimpleNamespace(extents=[s, s, s])))
+                   for o, s in size.items()}
+    r._clearance = lambda oid: 1.0  # all free-standing: the biggest first
+    r._blocked = lambda oid: False
+    assert [t.id for t in r.candidates()] == [0, 2, 1]
+    tracks[0].waiting = True
+    assert [t.id for t in r.candidates()] == [2, 1, 0]

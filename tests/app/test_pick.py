@@ -115,3 +115,60 @@ def test_an_object_near_the_middle_is_still_pushed_toward_the_robot():
     starts = [push_start(box, g, hand, 0.75, distance=d, min_offset=0.1) for g, d in goals]
     assert starts[0] is None and starts[1] is not None
     assert np.linalg.norm(starts[1].shift[:2]) == pytest.approx(0.08)
+
+
+def _push_fakes(box, neighbour_beyond: float):
+    """A twin and validator just rich enough for push_aside: a neighbour lies where a push longer
+    than ``neighbour_beyond`` (m) would put the box."""
+    from types import SimpleNamespace
+    import trimesh
+    from app.config import load_config
+    T = np.eye(4)
+    T[:3, 3] = box.bounds.mean(axis=0)
+    shifts = []
+
+    def meets(name, T_body, **kw):
+        d = float(np.linalg.norm(T_body[:2, 3] - T[:2, 3]))
+        shifts.append(d)
+        return ["obj_001"] if d > neighbour_beyond else []
+    hand = trimesh.creation.box([0.02, 0.024, 0.15])
+    twin = SimpleNamespace(names=["obj_000", "obj_001"], body_pose=lambda n: T.copy(), meets=meets,
+                           config=load_config(None, []), scene=SimpleNamespace(table_height=0.75),
+                           arm=SimpleNamespace(T_world_base=np.eye(4)))
+    validator = SimpleNamespace(gripper=SimpleNamespace(closed_drive=0.8, mesh=lambda drive: hand),
+                                scenes=lambda twin, target: (None, None, None))
+    world = SimpleNamespace(arm=SimpleNamespace(q=lambda: np.zeros(6), spec=None))
+    return twin, validator, world, shifts
+
+
+@pytest.mark.parametrize("wait", [True, False])
+def test_a_short_push_past_a_neighbour_waits_for_it_when_asked(monkeypatch, wait):
+    """A whole push would put the object on a neighbour, a short one is free: with ``wait`` nothing
+    moves and the note says the push waits (the neighbour may be picked first: a far mustard had
+    spent its pushes half a push at a time); without, the short push goes."""
+    import trimesh
+    import app.pick
+    from app.pick import PUSH_WAITS, push_aside
+    box = trimesh.creation.box([0.06, 0.10, 0.05])
+    box.apply_translation([0.56, 0.15, 0.775])
+    twin, validator, world, shifts = _push_fakes(box, neighbour_beyond=0.05)
+    path = np.zeros((2, 6))
+    monkeypatch.setattr(app.pick, "_push_paths", lambda *a, **kw: ((np.zeros(6), path, path, path), None))
+    monkeypatch.setattr(app.pick, "path_trajectory", lambda *a, **kw: "traj")
+    ran, planned = [], []
+    rc = twin.config.run
+    note = push_aside(world, twin, "obj_000", box, np.array([0.43, -0.03]), planner=None, validator=validator,
+                      run_config=rc, plan=lambda q0, q1, **kw: "traj",
+                      run=lambda step: ran.append(step.name) or SimpleOutcome(), go_home=lambda **kw: None,
+                      timings={"planning": 0.0}, planned=planned, wait=wait)
+    assert max(shifts) == pytest.approx(rc.push_distance)  # the whole pushes were looked at first
+    if wait:
+        assert note.startswith(PUSH_WAITS) and "obj_001" in note and ran == [], (note, ran)
+    else:
+        assert note.startswith("pushed 4 cm"), note
+        assert ran[:4] == ["close", "to_prepush", "push_down", "push_aside"], ran
+
+
+class SimpleOutcome:
+    success = True
+    reason = ""
