@@ -15,7 +15,10 @@
    nearest neighbour). A failed object
    waits while others are tried; one whose push toward the middle had no room for its whole
    length (a neighbour where it would go) and was left undone goes after all the others
-   (:func:`app.pick.push_aside`'s ``wait``), until they are picked or tried in the scene. An attempt that fails before the robot moves (no grasp clears
+   (:func:`app.pick.push_aside`'s ``wait``), until they are picked or tried in the scene. A grasp
+   that missed the object or lost it in the lift is remembered with its track: valid grasps like it
+   are tried after the others on later attempts (three misses of one grasp had ended a lying
+   mustard's attempts). An attempt that fails before the robot moves (no grasp clears
    the neighbours, none reachable, no plan) says as much about the scene as about the object: it
    counts against ``run.max_dry_attempts`` only while the scene stays as it is, and the object is
    tried again once the robot has changed the scene (any attempt that moved it), on its current
@@ -75,7 +78,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
-from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt
+from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
 from app.place import bin_view
 from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
 from app.stats import describe
@@ -171,6 +174,7 @@ class Track:
     dry_scene: int = -1  # the scene (Runner.sequence: executed attempts so far) of those
     pushed: int = 0  # times pushed toward the middle (run.push_distance, at most run.max_pushes)
     waiting: bool = False  # its last attempt left a short push undone for neighbours: tried after the others
+    failed_grasps: list = field(default_factory=list)  # app.pick.grasp_in_object of grasps that missed it or lost it in the lift
     heavier: float = 1.0  # the twin's mass guess is raised by this after drops (run.drop_mass_factor)
     placed: bool = False
     gone: bool = False
@@ -552,7 +556,8 @@ class Runner:
                           push_toward=(None if track.pushed >= self.rc.max_pushes or not self.rc.push_distance
                                        else self._middle),
                           # a short push waits while others may be picked first and make room
-                          push_wait=any(t is not track and t.object_id for t in self.candidates()))
+                          push_wait=any(t is not track and t.object_id for t in self.candidates()),
+                          failed_grasps=track.failed_grasps)
         except KeyboardInterrupt:
             raise
         except Exception as e:  # a bug or an unforeseen input must not end the run: record it
@@ -561,6 +566,8 @@ class Runner:
         if pushed:
             track.pushed += 1
         track.waiting = res.push_waits
+        if res.grasp is not None and res.reason.startswith(("missed", "dropped during the lift")):
+            track.failed_grasps.append(grasp_in_object(res.grasp.grasp.T_world_tcp, mesh))
         fell = res.reason.startswith(("dropped during the lift", "dropped during the transfer"))
         if fell and self.rc.drop_mass_factor > 1:
             track.heavier *= self.rc.drop_mass_factor  # it fell from the hand: heavier than the twin thought

@@ -347,7 +347,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             sampler_config, mesh_world, run_config, execution_config: ExecutionConfig,
             rng: np.random.Generator, progress=lambda m: None,
             refine: Callable[[], str | None] | None = None, push_toward=None,
-            push_wait: bool = False) -> AttemptResult:
+            push_wait: bool = False, failed_grasps=()) -> AttemptResult:
     """Try to pick the twin body ``target`` and place it in the bin (module notes).
 
     ``refine``: decomposes the target's twin body again, finer, returning a note (None when it
@@ -356,7 +356,9 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     sampled and validated again, those hidden ones among them (a fresh sample may miss a narrow
     waist that only a few surface samples find). ``push_toward`` (x, y), world: where no grasp is
     valid (or every one sampled met something), the object is pushed that way (:func:`push_aside`)
-    and the attempt ends; None: never."""
+    and the attempt ends; None: never. ``failed_grasps``: grasps that missed this object or let it
+    fall in the lift (:func:`grasp_in_object`, on its earlier perceptions): valid grasps like one
+    of them (:func:`like_failed`) are tried after the others."""
     out = AttemptResult()
     arm, spec = world.arm, world.arm.spec
     out.q_start = arm.q()
@@ -441,6 +443,11 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                              f"first: {valid[0].reason}")
     if not valid:
         return no_grasp(f"no valid grasp among {len(grasps)} candidates ({_why(results)})", blocked=True)
+    if failed_grasps:
+        like = [like_failed(grasp_in_object(r.grasp.T_world_tcp, mesh_world), failed_grasps) for r in valid]
+        if any(like):
+            valid = [r for r, k in zip(valid, like) if not k] + [r for r, k in zip(valid, like) if k]
+            out.notes.append(f"{sum(like)} of {len(valid)} valid grasps like one that failed on it before: tried last")
 
     # ---- 2. to the pre-grasp of the first valid grasp that plans
     to_pre = None
@@ -639,6 +646,32 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if out.collisions:
         out.reason = "collision: " + out.collisions[0]
     return out
+
+
+#: m and rad: a grasp within this of a failed one's position (from the object's centre) and of its
+#: approach and closing axes (either way along the closing) is like it
+LIKE_FAILED_M = 0.02
+LIKE_FAILED_RAD = np.deg2rad(25.0)
+
+
+def grasp_in_object(T_world_tcp: np.ndarray, mesh_world) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A grasp as (TCP offset from the object's bounding-box centre, approach axis, closing axis),
+    world: comparable across perceptions of an object that has not moved much (a miss leaves it
+    where it lay, or nearly)."""
+    T = np.asarray(T_world_tcp, float)
+    centre = np.asarray(mesh_world.bounds, float).mean(axis=0)
+    return T[:3, 3] - centre, T[:3, 2].copy(), T[:3, 1].copy()
+
+
+def like_failed(g, failed) -> bool:
+    """Whether grasp ``g`` (:func:`grasp_in_object`) is like one of ``failed``."""
+    off, a, c = g
+    for f_off, f_a, f_c in failed:
+        if (np.linalg.norm(off - f_off) <= LIKE_FAILED_M
+                and np.arccos(np.clip(a @ f_a, -1.0, 1.0)) <= LIKE_FAILED_RAD
+                and np.arccos(np.clip(abs(c @ f_c), 0.0, 1.0)) <= LIKE_FAILED_RAD):
+            return True
+    return False
 
 
 #: m, a push may leave an object this far outside the calibrated workspace (perception looks 5 cm beyond it)

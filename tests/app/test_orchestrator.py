@@ -635,3 +635,31 @@ def test_an_object_whose_push_waits_is_tried_after_the_others():
     assert [t.id for t in r.candidates()] == [0, 2, 1]
     tracks[0].waiting = True
     assert [t.id for t in r.candidates()] == [2, 1, 0]
+
+
+def test_a_grasp_that_missed_is_remembered_and_handed_to_the_next_attempt(tmp_path, monkeypatch):
+    """The runner keeps each grasp that missed an object (or lost it in the lift) with its track
+    and hands them to its later attempts, which try grasps like them last (app.pick.like_failed)."""
+    import app.orchestrator
+    from app.pick import AttemptResult, grasp_in_object
+    from grasping.grasp import Grasp
+    from grasping.validation import GraspResult
+    from robot.arm import top_down
+    real, calls = app.orchestrator.attempt, []
+
+    def first_misses(world, twin, target, **kw):
+        calls.append((target, list(kw["failed_grasps"]), kw["mesh_world"]))
+        if len(calls) == 1:
+            c = kw["mesh_world"].bounds.mean(axis=0)
+            g = Grasp(top_down(c, 0.4), 0.04, 1.0, np.zeros((2, 3)))
+            return AttemptResult(reason="missed: the gripper closed without holding anything",
+                                 grasp=GraspResult(g, checks={"collision": True, "reachable": True, "physics": True}))
+        return real(world, twin, target, **kw)
+    monkeypatch.setattr(app.orchestrator, "attempt", first_misses)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    assert len(calls) >= 2 and calls[0][1] == []
+    (off, a, c), = calls[1][1]
+    want = grasp_in_object(top_down(calls[0][2].bounds.mean(axis=0), 0.4), calls[0][2])
+    assert np.allclose(off, want[0]) and np.allclose(a, want[1]) and np.allclose(c, want[2])
+    assert SessionReader(out).summary()["truth_successes"] == 1

@@ -172,3 +172,21 @@ def test_a_short_push_past_a_neighbour_waits_for_it_when_asked(monkeypatch, wait
 class SimpleOutcome:
     success = True
     reason = ""
+
+
+def test_a_grasp_is_like_a_failed_one_near_it_with_the_same_axes_either_way_along_the_closing():
+    import trimesh
+    from app.pick import grasp_in_object, like_failed
+    box = trimesh.creation.box([0.06, 0.10, 0.05])
+    box.apply_translation([0.50, -0.22, 0.775])
+    failed = [grasp_in_object(top_down([0.50, -0.22, 0.79], 0.3), box)]
+    moved = box.copy().apply_translation([0.03, 0.0, 0.0])  # perceived again 3 cm on: the offset counts
+    assert like_failed(grasp_in_object(top_down([0.53, -0.21, 0.79], 0.3), moved), failed)
+    assert like_failed(grasp_in_object(top_down([0.53, -0.21, 0.79], 0.3 + np.pi), moved), failed)  # fingers swapped
+    assert not like_failed(grasp_in_object(top_down([0.53, -0.18, 0.79], 0.3), moved), failed)  # 4 cm along
+    assert not like_failed(grasp_in_object(top_down([0.53, -0.22, 0.79], 0.3 + np.pi / 2), moved), failed)
+    tilted = top_down([0.53, -0.22, 0.79], 0.3)
+    from scipy.spatial.transform import Rotation
+    tilted[:3, :3] = Rotation.from_euler("x", 40, degrees=True).as_matrix() @ tilted[:3, :3]
+    assert not like_failed(grasp_in_object(tilted, moved), failed)  # another approach
+    assert not like_failed(grasp_in_object(top_down([0.53, -0.22, 0.79], 0.3), moved), [])
