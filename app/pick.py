@@ -57,7 +57,7 @@ from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
 from app.place import MAP_REACH, PlacePose, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
-from robot.execution import ExecutionConfig, GripperState, gripper_state, path_trajectory
+from robot.execution import ExecutionConfig, GripperState, gripper_state, hand_load, path_trajectory
 from robot.motion import plan_motion
 from robot.arm import top_down
 from robot.planning import Trajectory
@@ -561,6 +561,36 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             ("the gripper read as not holding" if o.details.get("stopped_s") is not None else "")
         return o, state, short
 
+    def free_hand() -> None:
+        # lost on the way and the hand is not empty: an object hanging in the open fingers (a hammer
+        # hooked over a finger, the arm stuck on its way home) would be seen there and perceived as
+        # one, in the way of every plan from there. Straight up, over the bin (carried as the twin
+        # had it), the gripper closed and opened to shake it off there, home.
+        load = hand_load(world)
+        if load < HAND_LOAD_MIN:
+            return
+        why = f"a load of {load:.1f} N on the open hand"
+        up = _straight_up(validator, arm.q(), FREE_HAND_RISE)
+        if up is not None and planner.valid_with(twin, up[1:], exclude=(target,)).all():
+            run(Step.arm("free_hand_up", path_trajectory(spec, up, scale, blend)))
+        drive = float(gripper_state(world, execution_config).drive)
+        t = time.perf_counter()
+        q_bin, whynot, _ = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
+                                               target=target, q_seed=arm.q(), drive=drive, run_config=run_config)
+        timings["planning"] += 1000 * (time.perf_counter() - t)
+        traj = None if q_bin is None else plan(arm.q(), q_bin, exclude=(target,), drive=drive, attach=attach)
+        if traj is None:
+            out.notes.append(f"{why}: no way over the bin to shake it off ({whynot or out.planned[-1]['reason']})")
+            go_home(exclude=(target,))
+            return
+        run(Step.arm("free_hand", traj, carrying=target))
+        run(Step.gripper("close"))
+        run(Step.gripper("open"))
+        go_home(exclude=(target,))
+        left = hand_load(world)
+        out.notes.append(f"{why}: shaken off over the bin" + ("" if left < HAND_LOAD_MIN else
+                                                              f", still {left:.1f} N after"))
+
     o, state, short = carry(transfer)
     if state.holding and short:
         # stopped on the way (a following error: the held object swung into something, or the load
@@ -577,11 +607,13 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             lost_here()
             run(Step.gripper("open"))
             go_home(exclude=(target,))
+            free_hand()
             return out
     if not state.holding:
         out.reason = "dropped during the transfer" + (f" ({o.reason})" if o.reason else "")
         run(Step.gripper("open"))
         go_home(exclude=(target,))
+        free_hand()
         return out
     # down into the bin, so it is put down rather than dropped (a short, repeatable fall)
     q_above = arm.q()
@@ -648,6 +680,10 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     return out
 
 
+#: N on the open hand at home (a wrist force sensor's reading) that is an object hanging in it
+HAND_LOAD_MIN = 1.0
+#: m the hand rises straight first to free what hangs in it (wedged against what lies below)
+FREE_HAND_RISE = 0.1
 #: m and rad: a grasp within this of a failed one's position (from the object's centre) and of its
 #: approach and closing axes (either way along the closing) is like it
 LIKE_FAILED_M = 0.02

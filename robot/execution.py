@@ -417,6 +417,27 @@ def _finger_sides(arm) -> tuple[set[int], set[int]]:
     return {j for j, v in zip(links, p[:, axis]) if v > 0}, {j for j, v in zip(links, p[:, axis]) if v < 0}
 
 
+def _hand_links(arm) -> set[int]:
+    """The end-effector link and every link below it in the tree (the gripper)."""
+    parents = {j: arm.client.getJointInfo(arm.body, j)[16] for j in range(arm.client.getNumJoints(arm.body))}
+    hand = {arm.ee_index}
+    for j in sorted(parents):  # URDF links come after their parents
+        if parents[j] in hand:
+            hand.add(j)
+    return hand
+
+
+def hand_load(world) -> float:
+    """Newtons other bodies press on the hand (the end-effector link and the gripper below it):
+    what a wrist force sensor reads beyond the hand's own weight. At home, with the gripper open
+    and read as empty, a load is an object hanging in the open fingers (a hammer's head over a
+    finger after a slip)."""
+    arm = world.arm
+    hand = _hand_links(arm)
+    return float(sum(c[9] for c in world.client.getContactPoints(bodyA=arm.body)
+                     if c[2] != arm.body and c[3] in hand))
+
+
 def _drive(arm) -> float:
     """The gripper drive value: the mean over the coupled joints of position / multiplier."""
     states = arm.client.getJointStates(arm.body, [j for j, _ in arm.gripper_indices])

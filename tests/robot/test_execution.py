@@ -12,8 +12,8 @@ import pytest
 from app.config import Config
 from perception.transforms import pose_to_matrix
 from robot.arm import top_down
-from robot.execution import (ExecutionConfig, close_gripper, execute_trajectory, follow_path, gripper_state, hold,
-                             move_to, open_gripper)
+from robot.execution import (ExecutionConfig, close_gripper, execute_trajectory, follow_path, gripper_state,
+                             hand_load, hold, move_to, open_gripper)
 from robot.objects import ObjectModel
 from robot.planning import time_parameterize
 from robot.twin import Twin
@@ -287,3 +287,19 @@ def test_a_carrying_motion_watching_the_grip_stops_where_the_object_slips_out(tm
         assert slipped.success and slipped.stopped_s is not None and slipped.stopped_s < traj.duration - 0.1
         assert abs(slipped.stopped_s - (59 * dt + GRIP_LOST_S)) < 3 * dt
         assert not gripper_state(world, cfg).holding
+
+
+def test_the_hand_load_reads_what_presses_on_the_open_hand_and_nothing_else():
+    """At home with the gripper open the hand reads no load; a body pressing on a finger (as a
+    hammer hooked over one after a slip) reads as one, while the gripper, fully open, still reads
+    as not holding: only the load tells."""
+    with world_for("xarm6") as world:
+        hold(world, 0.2)
+        assert hand_load(world) == pytest.approx(0.0, abs=1e-6)
+        arm, c = world.arm, world.client
+        finger = arm.link_pose(arm.link_index["left_finger"])[:3, 3]
+        shape = c.createCollisionShape(c.GEOM_BOX, halfExtents=[0.01, 0.01, 0.01])
+        c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=finger.tolist())  # static, in it
+        hold(world, 0.2)
+        assert hand_load(world) > 1.0
+        assert not gripper_state(world).holding
