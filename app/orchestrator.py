@@ -36,7 +36,9 @@
    (:meth:`Runner._check_placement`), as is a drop during the transfer whose object is gone from
    the table while the bin's visible part changed (:meth:`Runner._check_drop`). A new perception matches objects to the earlier ones by
    position (``run.match_distance``), so attempts count per physical object.
-5. Repeat until no target is left to try, or ``run.max_attempts`` / ``run.max_frames``.
+5. Repeat until no target is left to try in a scene perceived since the robot last changed it
+   (else it looks once more: an object taken for a fragment of a neighbour shows once that one
+   has gone), or ``run.max_attempts`` / ``run.max_frames``.
 
 Object ids are per perception (``obj_000``, ``obj_001``, ... over the run): perceiving again gives
 new ids; ``perception.json`` names its frame and its *track* (the physical object). Every failure
@@ -284,6 +286,7 @@ class Runner:
             self.twin.remove_body(name)
         for tr in self.tracks:
             tr.object_id = None
+        self.perceived_scene = self.sequence
         t0 = time.perf_counter()
         seed = int(self.rng.integers(2**31))
         result = perceive(self.frame, self.config, "", seed=seed,
@@ -827,7 +830,10 @@ class Runner:
             cands = self.candidates()
             ready = [t for t in cands if t.object_id is not None]
             if not cands:
-                if self._retry_left():  # what is left failed on this perception: look again
+                if self._retry_left() or self.perceived_scene != self.sequence:
+                    # what is left failed on this perception, or the robot has changed the scene
+                    # since it was perceived (an object taken for a fragment of a neighbour shows
+                    # once that one is gone): look again
                     self.capture()
                     self.perceive_all()
                     continue

@@ -663,3 +663,25 @@ def test_a_grasp_that_missed_is_remembered_and_handed_to_the_next_attempt(tmp_pa
     want = grasp_in_object(top_down(calls[0][2].bounds.mean(axis=0), 0.4), calls[0][2])
     assert np.allclose(off, want[0]) and np.allclose(a, want[1]) and np.allclose(c, want[2])
     assert SessionReader(out).summary()["truth_successes"] == 1
+
+
+def test_an_object_missed_by_the_first_perception_is_found_by_a_last_look(tmp_path, monkeypatch):
+    """When no target is left, a scene the robot has changed since it was last perceived is looked
+    at again: an object the first perception missed (made so here; in clutter a tennis ball taken
+    for a fragment of a neighbour of its colour) is found once the others have gone, and picked."""
+    import app.orchestrator
+    from app.perceive import PerceptionResult
+    real, calls = app.orchestrator.perceive, []
+
+    def first_misses_one(frame, config, prompt="", **kw):
+        res = real(frame, config, prompt, **kw)
+        calls.append(len(res.objects))
+        if len(calls) == 1 and len(res.objects) > 1:
+            res = PerceptionResult(res.objects[:1], res.message, res.segmentation_ms)
+        return res
+    monkeypatch.setattr(app.orchestrator, "perceive", first_misses_one)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "2", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    s = SessionReader(out).summary()
+    assert calls[0] == 2 and len(calls) >= 2, calls
+    assert s["truth_successes"] == 2 and s["percent_cleared"] == 100.0, s["failures"]
