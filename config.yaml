@@ -407,7 +407,7 @@ run:
   reuse_tolerance: 0.005          # m, perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body
   carry_speed_scale: 0.5          # the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)
   bin_drop_pixels: 1500           # px, after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)
-  fell_out_tolerance: 0.3         # after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised
+  fell_out_tolerance: 0.3         # after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised
   blocked_overlap: 0.01           # m, an object is blocked when another body's bottom lies above its top less this, their footprints overlapping
   push_distance: 0.08            # m, where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)
   big_first_gap: 0.03            # m, targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)

@@ -136,7 +136,7 @@ class RunConfig:
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
-    fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
+    fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
     big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
@@ -162,6 +162,16 @@ def robot_info(world: World) -> dict:
     return {"name": spec_.name, "urdf": str(spec_.urdf), "arm_joints": list(spec_.arm_joints),
             "T_world_base": world.arm.T_world_base.tolist(), "home": spec_.home.tolist(),
             "tcp_offset": spec_.tcp_offset.tolist()}
+
+
+def same_size(a, b, tolerance: float) -> bool:
+    """Whether two meshes' sorted oriented-bounding-box extents agree within ``tolerance`` (a
+    fraction of ``b``'s): the size of an object however it is turned (the world-axis boxes of a
+    33 cm hammer on the table and fallen out of the bin, turned otherwise, were 21 and 15 cm wide;
+    it was not recognised, and both its placements were claimed)."""
+    sa = np.sort(a.bounding_box_oriented.primitive.extents)
+    sb = np.sort(b.bounding_box_oriented.primitive.extents)
+    return bool(np.all(np.abs(sa - sb) <= tolerance * sb))
 
 
 @dataclass
@@ -711,7 +721,7 @@ class Runner:
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
         """After a claimed placement and a new perception: an object that appeared on the table
         where none was (a new track, while no known one went missing: not a neighbour pushed away)
-        with the placed object's colour and size (sorted extents within ``run.fell_out_tolerance``)
+        with the placed object's colour and size (:func:`same_size` within ``run.fell_out_tolerance``)
         is the placed object, fallen out of the bin or let go before it. The claim is revised (the
         attempt row, outcome.json with ``revised``, an event); the twin's bin body goes; the
         object is tried again as the new track."""
@@ -729,17 +739,16 @@ class Runner:
     def _seen_again(self, track: Track, oid: str, known: dict[int, bool]) -> Track | None:
         """The track that appeared on the table where none was (not in ``known``, while no known
         one went missing: not a neighbour pushed away) with the colour and size of ``oid``
-        (sorted extents within ``run.fell_out_tolerance``): the object itself, seen again."""
+        (:func:`same_size`, ``run.fell_out_tolerance``): the object itself, seen again."""
         if any(t.gone and not known[t.id] for t in self.tracks if t.id in known and t.id != track.id):
             return None
         placed = self.perceived[oid]
-        size = np.sort(placed.registered.mesh.extents)
         for t in self.tracks:
             if t.id in known or t.object_id is None:
                 continue
             p = self.perceived[t.object_id]
-            other = np.sort(p.registered.mesh.extents)
-            if same_colour(p, placed) and np.all(np.abs(other - size) <= self.rc.fell_out_tolerance * size):
+            if same_colour(p, placed) and same_size(p.registered.mesh, placed.registered.mesh,
+                                                    self.rc.fell_out_tolerance):
                 return t
         return None
 

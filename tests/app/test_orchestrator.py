@@ -685,3 +685,21 @@ def test_an_object_missed_by_the_first_perception_is_found_by_a_last_look(tmp_pa
     s = SessionReader(out).summary()
     assert calls[0] == 2 and len(calls) >= 2, calls
     assert s["truth_successes"] == 2 and s["percent_cleared"] == 100.0, s["failures"]
+
+
+def test_an_objects_size_is_the_same_however_it_is_turned():
+    """A hammer-like bar turned 10 deg and 45 deg about the vertical has different world-axis
+    boxes (fallen out of the bin it went unrecognised so) but one size; another bar does not."""
+    from scipy.spatial.transform import Rotation
+    from app.orchestrator import same_size
+
+    def bar(extents, yaw_deg):
+        m = trimesh.creation.box(extents)
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
+        return m.apply_transform(T)
+    a, b = bar([0.33, 0.10, 0.035], 10), bar([0.33, 0.10, 0.035], 45)
+    aabb = np.sort(a.extents), np.sort(b.extents)
+    assert np.abs(aabb[0] - aabb[1]).max() > 0.3 * 0.15  # the world-axis boxes disagree
+    assert same_size(a, b, 0.3) and same_size(b, a, 0.3)
+    assert not same_size(bar([0.20, 0.10, 0.035], 10), a, 0.3)
