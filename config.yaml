@@ -410,6 +410,7 @@ run:
   fell_out_tolerance: 0.3         # after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised
   blocked_overlap: 0.01           # m, an object is blocked when another body's bottom lies above its top less this, their footprints overlapping
   push_distance: 0.08            # m, where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)
+  big_first_by: volume          # what biggest means for big_first_gap: volume: the bounding box's; footprint: its two largest extents' product (the area it covers lying flat)
   big_first_gap: 0.03            # m, targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)
   drop_mass_factor: 3.0          # after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)
   drag_press: 0.01               # m, where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)

@@ -139,6 +139,7 @@ class RunConfig:
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
+    big_first_by: Literal["volume", "footprint"] = field(default="volume", metadata=spec(doc="what biggest means for big_first_gap: volume: the bounding box's; footprint: its two largest extents' product (the area it covers lying flat)"))
     big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
     drop_mass_factor: float = field(default=3.0, metadata=spec("", 1.0, 100.0, "after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)"))
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
@@ -468,8 +469,9 @@ class Runner:
             # the bin's floor, lying, before the small ones that fit in the gaps and on top)
             gap = self._clearance(t.object_id)
             if self.rc.big_first_gap > 0 and gap >= self.rc.big_first_gap:
-                return (False, t.waiting, self._blocked(t.object_id), False,
-                        -float(np.prod(self.perceived[t.object_id].registered.mesh.extents)))
+                e = np.sort(self.perceived[t.object_id].registered.mesh.extents)
+                size = float(np.prod(e if self.rc.big_first_by == "volume" else e[1:]))
+                return (False, t.waiting, self._blocked(t.object_id), False, -size)
             return (False, t.waiting, self._blocked(t.object_id), True, -round(gap, 2))
         return sorted(out, key=key)
 
