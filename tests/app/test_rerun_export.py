@@ -33,7 +33,8 @@ def test_export_writes_an_rrd_with_every_kind_of_entity(session, tmp_path):
     path = tmp_path / "s.rrd"
     info = export(open_record(session), path)
     assert path.stat().st_size > 0 and not list(tmp_path.glob(".*.tmp"))
-    assert info["frames"] == len(open_record(session).reader.frame_ids()) == 2 and info["attempts"] == 1
+    # the first frame, the one after the attempt, and the runner's last look before the end
+    assert info["frames"] == len(open_record(session).reader.frame_ids()) == 3 and info["attempts"] == 1
     chunks = list(RrdReader(path).stream())
     by_entity = {}
     for ch in chunks:
