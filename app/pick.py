@@ -4,7 +4,8 @@ steps executed in the world, and what the robot observed.
 Order of an attempt (:func:`attempt`):
 
 1. **grasps** — the configured sampler on the target's registered mesh, validated in the twin
-   (:class:`grasping.validation.GraspValidator`); the valid ones in score order. Where none is
+   (:class:`grasping.validation.GraspValidator`); the valid ones in score order, those like a
+   grasp that failed on the object before (``failed_grasps``) last. Where none is
    valid and some were rejected only by the target body's convex parts, not by its mesh (a hull
    filling a waist), the body is decomposed again finer (``bodies.refine_threshold``) and the
    grasps sampled and validated again, once.
@@ -24,7 +25,10 @@ Order of an attempt (:func:`attempt`):
    with the object attached; the gripper's
    state observed again on arrival (a drop during transfer); a transfer that stopped on the way
    (a following error) while holding is planned again from there, once, and otherwise the object
-   is let go where it stands (:data:`TRANSFER_STOPPED`: never a placement); **lower_into_bin** — straight down
+   is let go where it stands (:data:`TRANSFER_STOPPED`: never a placement). After such a drop or
+   let-go, a load on the open hand at home (:func:`robot.execution.hand_load`: the object hangs
+   in it) sends the hand **free_hand_up** and **free_hand** over the bin, where it closes and
+   opens to shake the object off there, then home; **lower_into_bin** — straight down
    until the carried mesh is ``release_height`` above the bin's floor or a state would meet the
    walls, planned past what the twin has in the bin (a belief: where it was let go, dropped
    straight down, not where it settled) and executed as a guarded move that stops where the object or the hand touches down
