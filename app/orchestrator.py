@@ -170,8 +170,12 @@ def same_size(a, b, tolerance: float) -> bool:
     fraction of ``b``'s): the size of an object however it is turned (the world-axis boxes of a
     33 cm hammer on the table and fallen out of the bin, turned otherwise, were 21 and 15 cm wide;
     it was not recognised, and both its placements were claimed)."""
-    sa = np.sort(a.bounding_box_oriented.primitive.extents)
-    sb = np.sort(b.bounding_box_oriented.primitive.extents)
+    def size(m) -> np.ndarray:
+        try:
+            return np.sort(m.bounding_box_oriented.primitive.extents)
+        except Exception:  # a degenerate hull (too few or coplanar points): the world-axis box
+            return np.sort(m.extents)
+    sa, sb = size(a), size(b)
     return bool(np.all(np.abs(sa - sb) <= tolerance * sb))
 
 

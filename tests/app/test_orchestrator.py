@@ -703,3 +703,12 @@ def test_an_objects_size_is_the_same_however_it_is_turned():
     assert np.abs(aabb[0] - aabb[1]).max() > 0.3 * 0.15  # the world-axis boxes disagree
     assert same_size(a, b, 0.3) and same_size(b, a, 0.3)
     assert not same_size(bar([0.20, 0.10, 0.035], 10), a, 0.3)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # trimesh's mass properties of a flat mesh
+def test_a_flat_mesh_still_has_a_size():
+    """A degenerate mesh (all in one plane: no hull) is sized by its world-axis box, not an error."""
+    from app.orchestrator import same_size
+    flat = trimesh.Trimesh(vertices=[[0, 0, 0], [0.1, 0, 0], [0, 0.05, 0], [0.1, 0.05, 0]],
+                           faces=[[0, 1, 2], [1, 3, 2]], process=False)
+    assert same_size(flat, flat, 0.1)
