@@ -547,7 +547,9 @@ class Runner:
         self.weighed[oid] = factor
         self.rec.event("twin", "heavier", object=oid, factor=factor, mass_kg=mass * k)
 
-    def attempt(self, track: Track) -> AttemptResult:
+    def attempt(self, track: Track, others_left: bool = False) -> AttemptResult:
+        """One attempt on ``track``; ``others_left``: other targets are ready in this scene (a
+        short push then waits for them, :func:`app.pick.push_aside`)."""
         oid = track.object_id
         self._clear_bin_beliefs()
         track.attempts += 1
@@ -575,7 +577,7 @@ class Runner:
                           push_toward=(None if track.pushed >= self.rc.max_pushes or not self.rc.push_distance
                                        else self._middle),
                           # a short push waits while others may be picked first and make room
-                          push_wait=any(t is not track and t.object_id for t in self.candidates()),
+                          push_wait=others_left,
                           failed_grasps=track.failed_grasps)
         except KeyboardInterrupt:
             raise
@@ -871,7 +873,7 @@ class Runner:
             if any(oid == track.object_id for oid, _ in self.attempted):
                 self._renew(track)
             self.attempted.add((track.object_id, self.sequence))
-            res = self.attempt(track)
+            res = self.attempt(track, others_left=len(ready) > 1)
             self.rec.write_summary(self.summary("running"))
             if res.steps:
                 self.observe(track, res)

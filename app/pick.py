@@ -819,18 +819,18 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         timings["planning"] += 1000 * (time.perf_counter() - t)
         return note
 
-    plans, whole = [], []
+    plans = []  # (push or drag, whether it goes the whole run.push_distance)
     for goal, dist in _push_goals(mesh_world, toward_xy, twin.arm.T_world_base[:2, 3], run_config.push_distance,
                                   min_offset=run_config.push_min_offset):
         p = push_start(mesh_world, goal, pts, twin.scene.table_height, distance=dist,
                        min_offset=run_config.push_min_offset)
         if p is None:
             continue
-        plans.append(p)
+        whole = dist >= run_config.push_distance
+        plans.append((p, whole))
         if run_config.drag_press > 0:  # where the hand cannot get behind the object (beyond reach, a neighbour)
-            plans.append(drag_start(mesh_world, goal, pts, distance=dist, min_offset=run_config.push_min_offset,
-                                    press=run_config.drag_press))
-        whole += [dist >= run_config.push_distance] * (len(plans) - len(whole))
+            plans.append((drag_start(mesh_world, goal, pts, distance=dist, min_offset=run_config.push_min_offset,
+                                     press=run_config.drag_press), whole))
     if not plans:
         return done("push: the object lies in the middle already")
     q0 = world.arm.q()
@@ -838,7 +838,7 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
     whys, best = {}, None
     w = twin.config.world
     neighbours = set()  # the twin's bodies where a whole push would put the object
-    for p, full_length in zip(plans, whole):
+    for p, full_length in plans:
         kind = "drag" if p.drag else "push"
         T_body = twin.body_pose(target).copy()
         T_body[:3, 3] += p.shift

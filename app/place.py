@@ -394,8 +394,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     out.append(PlacePose(T, cost, push=d * u_w, pivot=R_bin @ np.array([s_p * u[0], s_p * u[1], z_p]),
                                          axis=np.cross([0.0, 0.0, 1.0], u_w), **rest_z))
                     info["pushed"] += 1
-                if info["centre_z"] is None or centre_z[i, j] < info["centre_z"]:
-                    info["centre_z"] = float(centre_z[i, j])
-                    info["top_z"] = float(centre_z[i, j] - pts[:, 2].mean() + pts[:, 2].max())
+                if info["centre_z"] is None or rest_z["centre_z"] < info["centre_z"]:
+                    info.update(rest_z)
     out.sort(key=lambda p: p.cost)
     return out, info
