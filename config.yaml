@@ -46,6 +46,11 @@ camera:
     hole_radius: 3.0          # px, radius of each hole
     quantization: 0.0015      # 1/m, disparity step: the depth step is quantization * z^2
     max_range: 3.0            # m, no reading beyond
+  bin_camera:                 # a second camera over the bin, with the camera's intrinsics and noise
+    enabled: true             # after each attempt it shows what the bin holds: the runner's judgement of a placement or a drop
+    eye: [0.22, 0.42, 1.65]   # m, its position (0.9 m over the bin's centre)
+    target: [0.22, 0.42, 0.75] # m, point looked at (straight down)
+    up: [0.0, 1.0, 0.0]       # world direction shown upward (not along the view)
 
 objects:
   n_objects: 3                # objects placed when --n-objects is not given

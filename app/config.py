@@ -91,6 +91,14 @@ class NoiseConfig:
 
 
 @dataclass(frozen=True)
+class BinCameraConfig:
+    enabled: bool = field(default=True, metadata=spec(doc="a second camera over the bin (the camera's intrinsics and noise): after each attempt it shows what the bin holds, for the runner's judgement of a placement or a drop"))
+    eye: tuple[float, float, float] = field(default=(0.22, 0.42, 1.65), metadata=spec("m", lo=-5, hi=5, doc="its position, world (0.9 m over the bin's centre)"))
+    target: tuple[float, float, float] = field(default=(0.22, 0.42, 0.75), metadata=spec("m", lo=-5, hi=5, doc="point looked at, world (straight down)"))
+    up: tuple[float, float, float] = field(default=(0.0, 1.0, 0.0), metadata=spec(lo=-1, hi=1, doc="world direction shown upward (not along the view)"))
+
+
+@dataclass(frozen=True)
 class CameraConfig:
     width: int = field(default=640, metadata=spec("px", lo=16, hi=4096))
     height: int = field(default=480, metadata=spec("px", lo=16, hi=4096))
@@ -104,6 +112,7 @@ class CameraConfig:
     target: tuple[float, float, float] = field(default=(0.43, -0.03, 0.75), metadata=spec("m", lo=-5, hi=5, doc="point looked at, world"))
     up: tuple[float, float, float] = field(default=(0.0, 0.0, 1.0), metadata=spec(lo=-1, hi=1, doc="world direction shown upward"))
     noise: NoiseConfig = NoiseConfig()
+    bin_camera: BinCameraConfig = BinCameraConfig()
 
 
 @dataclass(frozen=True)

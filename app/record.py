@@ -63,6 +63,11 @@ def frame_id(i: int) -> str:
     return f"{int(i):03d}"
 
 
+def bin_frame_id(main: str) -> str:
+    """Return the id of the bin camera's frame taken with main frame ``main``: ``"003_bin"``."""
+    return f"{main}_bin"
+
+
 def object_id(i: int) -> str:
     """Return the id of object ``i``: ``"obj_000"``, ``"obj_001"``, ..."""
     return f"obj_{int(i):03d}"
@@ -221,11 +226,12 @@ class SessionWriter:
         os.fsync(self._events.fileno())
 
     def write_frame(self, frame_id: str, rgb: np.ndarray, depth: np.ndarray,
-                    K: np.ndarray, T_world_camera: np.ndarray) -> Path:
+                    K: np.ndarray, T_world_camera: np.ndarray, camera: str | None = None) -> Path:
         """Write ``frames/<frame_id>/`` (rgb.png, depth.npy, camera.json); return the folder.
 
         ``rgb`` is (H, W, 3) uint8 RGB, ``depth`` (H, W) z-depth in metres
-        (stored as float32, 0 = no reading).
+        (stored as float32, 0 = no reading). ``camera`` names a camera other than the main one
+        (``"bin"``: the camera over the bin), kept in camera.json beside K and T_world_camera.
         """
         d = self.root / "frames" / _check_id("frame id", frame_id)
         rgb, depth = np.asarray(rgb), np.asarray(depth)
@@ -242,7 +248,7 @@ class SessionWriter:
         buf = io.BytesIO()
         np.save(buf, depth.astype(np.float32), allow_pickle=False)
         _write_bytes_atomic(d / "depth.npy", buf.getvalue())
-        write_json_atomic(d / "camera.json", {"K": K, "T_world_camera": T})
+        write_json_atomic(d / "camera.json", {"K": K, "T_world_camera": T, **({"camera": camera} if camera else {})})
         return d
 
     def object_dir(self, object_id: str) -> Path:
@@ -367,7 +373,8 @@ class SessionReader:
         return _subdirs(self.root / "frames")
 
     def frame(self, frame_id: str) -> dict:
-        """Return ``{"rgb", "depth", "K", "T_world_camera"}`` of one frame."""
+        """Return ``{"rgb", "depth", "K", "T_world_camera", "camera"}`` of one frame (``camera``:
+        ``"main"``, or the name camera.json gives another one, ``"bin"``)."""
         d = self.root / "frames" / _check_id("frame id", frame_id)
         rgb_path, depth_path = d / "rgb.png", d / "depth.npy"
         bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR) if rgb_path.is_file() else None
@@ -389,8 +396,11 @@ class SessionReader:
             raise RecordError(f"{cam_path}: malformed: {e!r}") from e
         if K.shape != (3, 3) or T.shape != (4, 4):
             raise RecordError(f"{cam_path}: K must be 3x3 and T_world_camera 4x4")
+        camera = cam.get("camera", "main")
+        if not isinstance(camera, str):
+            raise RecordError(f"{cam_path}: camera must be a name, got {camera!r}")
         return {"rgb": cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), "depth": depth, "K": K,
-                "T_world_camera": T}
+                "T_world_camera": T, "camera": camera}
 
     def object_ids(self) -> list[str]:
         """Return the ids of the folders under ``objects/``, sorted."""

@@ -7,6 +7,7 @@ an export is asked for. What is logged (world frame z up, metres):
 - ``world/camera``: per recorded frame (timeline ``frame``) the camera pose ``T_world_camera`` and
   its pinhole ``K`` (OpenCV axes, RDF), the RGB image, the depth image (metres) and the objects'
   masks as one segmentation image (class id = the object's number + 1, labelled with its id);
+  ``world/bin_camera``: the same for the camera over the bin's frames (``003_bin`` at frame 3), no masks;
 - ``world/objects/<id>/mesh``: each registered mesh (``mesh_world.obj``) from its perception frame
   on, cleared when a later frame is perceived again; ``world/truth/<name>``: the true surfaces at
   each frame's true pose;
@@ -111,9 +112,16 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
         fids = reader.frame_ids()
         for fid in fids:
             f = reader.frame(fid)
-            t = int(fid)
+            t = int(fid.split("_")[0])  # a bin camera's frame "003_bin" goes with frame 003
             T = f["T_world_camera"]
             h, w = f["depth"].shape
+            if f["camera"] != "main":  # another camera (over the bin): its images, no masks
+                cam = f"world/{f['camera']}_camera"
+                log(cam, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+                    rr.Pinhole(image_from_camera=f["K"], resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF), frame=t)
+                log(f"{cam}/rgb", rr.Image(f["rgb"]), frame=t)
+                log(f"{cam}/depth", rr.DepthImage(f["depth"], meter=1.0), frame=t)
+                continue
             log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
                 rr.Pinhole(image_from_camera=f["K"], resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF), frame=t)
             log("world/camera/rgb", rr.Image(f["rgb"]), frame=t)

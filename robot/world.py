@@ -20,7 +20,7 @@ import pybullet_data
 from pybullet_utils import bullet_client
 from scipy.spatial.transform import Rotation
 
-from perception.transforms import invert, pose_dict, pose_to_matrix
+from perception.transforms import invert, look_at, pose_dict, pose_to_matrix
 from robot.arm import mount_arm
 from robot.camera import Camera
 from robot.objects import ObjectModel, ObjectSetError
@@ -145,6 +145,9 @@ class World(Simulation):
         super().__init__(config, gui)
         self.gui = gui
         self.camera = Camera(config.camera)
+        bc = config.camera.bin_camera
+        #: the camera over the bin (the same sensor, looking down into it), or None
+        self.bin_camera = Camera(config.camera, look_at(bc.eye, bc.target, bc.up)) if bc.enabled else None
         self.objects: dict[str, PlacedObject] = {}
 
     def reload(self, state: Path) -> None:
@@ -351,5 +354,13 @@ class World(Simulation):
     def capture(self, rng: np.random.Generator, frame_id: str):
         """Render a frame with the camera (noise per config) and record the truth poses for it."""
         frame, render = self.camera.capture(self.client, rng, frame_id)
+        self.record_poses(frame_id)
+        return frame, render
+
+    def capture_bin(self, rng: np.random.Generator, frame_id: str):
+        """Render a frame with the camera over the bin and record the truth poses for it."""
+        if self.bin_camera is None:
+            raise ValueError("camera.bin_camera.enabled is false: this world has no camera over the bin")
+        frame, render = self.bin_camera.capture(self.client, rng, frame_id)
         self.record_poses(frame_id)
         return frame, render

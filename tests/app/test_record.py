@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from app.record import (FORMAT, RecordError, SessionReader, SessionWriter, frame_id,
+from app.record import (FORMAT, RecordError, SessionReader, SessionWriter, bin_frame_id, frame_id,
                         object_id, write_json_atomic)
 
 CAMERA = {"width": 8, "height": 6, "K": np.array([[10.0, 0, 4], [0, 10.0, 3], [0, 0, 1]]),
@@ -285,3 +285,22 @@ def test_writer_validates(tmp_path):
     w.finish()
     assert SessionReader(tmp_path / "s").events() == []
     assert not list((tmp_path / "s").rglob("*.tmp"))
+
+
+def test_a_frame_of_another_camera_is_named_in_its_camera_json(tmp_path):
+    """The camera over the bin's frames sit beside the main camera's under ``<fid>_bin`` and say
+    so in camera.json; a frame without the key is the main camera's; a malformed name is an error."""
+    root = tmp_path / "s"
+    w = make_writer(root)
+    rgb, depth = np.zeros((6, 8, 3), np.uint8), np.ones((6, 8))
+    w.write_frame("000", rgb, depth, CAMERA["K"], np.eye(4))
+    w.write_frame(bin_frame_id("000"), rgb, depth, CAMERA["K"], np.eye(4), camera="bin")
+    w.finish("complete")
+    r = SessionReader(root)
+    assert r.frame_ids() == ["000", "000_bin"]
+    assert r.frame("000")["camera"] == "main" and r.frame("000_bin")["camera"] == "bin"
+    cam = root / "frames" / "000_bin" / "camera.json"
+    assert json.loads(cam.read_text())["camera"] == "bin"
+    cam.write_text(json.dumps({**json.loads(cam.read_text()), "camera": 3}))
+    with pytest.raises(RecordError, match="camera.json: camera must be a name"):
+        r.frame("000_bin")

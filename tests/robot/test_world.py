@@ -139,3 +139,29 @@ def test_a_reloaded_world_continues_exactly_as_a_fresh_load_of_its_state(tmp_pat
         fresh.load_state(placed, state, command)
         b, qb = poke(fresh)
     assert all(np.array_equal(a[n], b[n]) for n in a) and np.array_equal(qa, qb)
+
+
+def test_the_camera_over_the_bin_sees_all_of_the_bin_and_records_its_poses(rng):
+    """Its frame sees the bin's whole floor, with no arm over it at home, and keeps the truth poses
+    under its id; without it, asking for its frame is a clear error."""
+    with World(noiseless()) as world:
+        frame, render = world.capture_bin(rng, "000_bin")
+        assert world.bin_camera.T_world_camera[2, 3] > world.scene.table_height + 0.5
+        to_bin = np.linalg.inv(world.scene.T_world_bin)
+        half = world.scene.bin_inner_extents[:2] / 2
+        pts, _ = frame.points_world()
+        local = transform_points(to_bin, pts)
+        inner = (np.abs(local[:, 0]) < half[0] - 0.01) & (np.abs(local[:, 1]) < half[1] - 0.01)
+        floor = local[inner & (np.abs(local[:, 2]) < 0.003)]
+        cell = 0.02  # every 2 cm cell of the floor (1 cm inside the walls) is seen
+        seen = {(int(np.floor(x / cell)), int(np.floor(y / cell))) for x, y in floor[:, :2]}
+        assert len(seen) >= np.prod(np.floor((2 * half - 0.02) / cell))
+        arm, _ = frame.points_world(render.body == world.arm.body)
+        arm = transform_points(to_bin, arm)
+        # at home the arm hangs over the bin's front corner by less than a centimetre
+        assert not np.any((np.abs(arm[:, 0]) < half[0] - 0.01) & (np.abs(arm[:, 1]) < half[1] - 0.01))
+        assert all("000_bin" in o.poses for o in world.objects.values())
+    with World(noiseless().replace({"camera.bin_camera.enabled": False})) as world:
+        assert world.bin_camera is None
+        with pytest.raises(ValueError, match="camera.bin_camera.enabled"):
+            world.capture_bin(rng, "000_bin")
