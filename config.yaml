@@ -411,6 +411,7 @@ run:
   change_min_pixels: 150          # px, a connected change this large (outside the placed object) means the scene changed: perceive again
   reuse_tolerance: 0.005          # m, perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body
   carry_speed_scale: 0.5          # the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)
+  bin_seen_fraction: 0.4          # with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw this fraction of its smallest face (the registered mesh's oriented box) arrive there in its colours, in parts lying mostly inside the walls: a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)
   bin_drop_pixels: 1500           # px, after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)
   fell_out_tolerance: 0.3         # after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised
   blocked_overlap: 0.01           # m, an object is blocked when another body's bottom lies above its top less this, their footprints overlapping

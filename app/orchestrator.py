@@ -28,13 +28,19 @@
 3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
    against the twin, steps executed in the world, the gripper observed).
 4. **observe**: a new frame after anything moved (the change in the bin's visible part is recorded
-   with the outcome). After a claimed placement, when nothing else in
+   with the outcome), and with it one of the camera over the bin (``camera.bin_camera``,
+   ``frames/<fid>_bin/``): a claimed placement whose object that camera does not show arriving in
+   the bin (:meth:`Runner._bin_seen`: its colours, in parts lying mostly inside the walls, at least
+   ``run.bin_seen_fraction`` of its smallest face) is revised to no placement and everything is
+   perceived again (:meth:`Runner._not_seen_in_bin`); a drop on the way that it shows in the bin,
+   the object gone from the table, is revised to placed. After a claimed placement, when nothing else in
    the workspace changed (:func:`perception.change.changed_region`, the placed object's mask
    ignored), the twin keeps that body in the bin (where it was let go, dropped straight down onto
    what lies there); otherwise (a miss, a drop, a nudged neighbour) everything is perceived again,
    and a claimed placement whose object shows up on the table again is revised
    (:meth:`Runner._check_placement`), as is a drop during the transfer whose object is gone from
-   the table while the bin's visible part changed (:meth:`Runner._check_drop`). A new perception matches objects to the earlier ones by
+   the table while the bin shows it (without the camera over the bin: the main camera's part of the
+   bin changed by ``run.bin_drop_pixels``; :meth:`Runner._check_drop`). A new perception matches objects to the earlier ones by
    position (``run.match_distance``), so attempts count per physical object.
 5. Repeat until no target is left to try in a scene perceived since the robot last changed it
    (else it looks once more: an object taken for a fragment of a neighbour shows once that one
@@ -82,12 +88,12 @@ import numpy as np
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
 from app.place import bin_view
-from app.record import WORLD_STATE, SessionWriter, frame_id, object_id
+from app.record import WORLD_STATE, SessionWriter, bin_frame_id, frame_id, object_id
 from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
 from grasping.validation import GraspValidator
-from perception.change import changed_region
+from perception.change import arrived, changed_region, colour_signature
 from perception.params import spec
 from perception.segmentation.prompt import select
 from perception.transforms import pose_dict
@@ -136,6 +142,7 @@ class RunConfig:
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
+    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest face (the registered mesh's oriented box, seen from the camera) arrive there in its colours, in parts lying mostly inside the walls: a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
@@ -240,13 +247,17 @@ class Runner:
     """State of one run (see the module notes); :func:`run_session` drives it."""
 
     def __init__(self, config, world: World, twin: Twin, rec: SessionWriter, rng: np.random.Generator,
-                 prompt: str, progress: Callable[[str], None]):
+                 prompt: str, progress: Callable[[str], None], bin_rng: np.random.Generator | None = None):
         self.config, self.world, self.twin, self.rec, self.rng = config, world, twin, rec, rng
+        # the camera over the bin's noise draws apart: with it or without, the run is the same
+        self.bin_rng = bin_rng if bin_rng is not None else np.random.default_rng(2)
+        self.bin_frame = None  # the last frame of the camera over the bin (None: there is none)
         self.prompt, self.progress = prompt, progress
         self.rc: RunConfig = config.run
         self.exec_cfg: ExecutionConfig = config.execution
         self.tracks: list[Track] = []
         self.perceived: dict[str, PerceivedObject] = {}
+        self.colours: dict[str, np.ndarray] = {}  # object id -> its colours (perception.change.colour_signature)
         self.n_objects = 0
         self.n_frames = 0
         self.sequence = 0
@@ -287,8 +298,13 @@ class Runner:
         self.n_frames += 1
         frame, render = self.world.capture(self.rng, fid)
         self.rec.write_frame(fid, frame.rgb, frame.depth, frame.K, frame.T_world_camera)
+        if self.world.bin_camera is not None:  # and into the bin, at the same moment
+            bfid = bin_frame_id(fid)
+            self.bin_frame, _ = self.world.capture_bin(self.bin_rng, bfid)
+            b = self.bin_frame
+            self.rec.write_frame(bfid, b.rgb, b.depth, b.K, b.T_world_camera, camera="bin")
         self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
-        self.rec.event("camera", "frame", frame=fid)
+        self.rec.event("camera", "frame", frame=fid, **({"bin_frame": bin_frame_id(fid)} if self.bin_frame is not None else {}))
         self.frame, self.render, self.fid = frame, render, fid
         if self.rc.place_observed:  # what it sees of the bin, for the place planner's height map
             self.twin.bin_view = bin_view(self.world.scene, frame.points_world()[0])
@@ -333,6 +349,7 @@ class Runner:
             self.n_objects += 1
             ids.append(oid)
             self.perceived[oid] = p
+            self.colours[oid] = colour_signature(self.frame.rgb[p.detection.mask])
             if p.ok:
                 t = time.perf_counter()
                 bounds = np.asarray(p.registered.mesh.bounds)
@@ -378,6 +395,7 @@ class Runner:
         new = object_id(self.n_objects)
         self.n_objects += 1
         p = self.perceived[new] = self.perceived[old]
+        self.colours[new] = self.colours[old]
         body, bounds = self.bodies.pop(old)
         self.twin.remove_body(old)
         self.twin.add_body(new, body)
@@ -562,6 +580,7 @@ class Runner:
         name, sampler_fn, scfg = (self.config.grasping.sampler, SAMPLERS[self.config.grasping.sampler],
                                   getattr(self.config.grasping, self.config.grasping.sampler))
         mesh = self.perceived[oid].registered.mesh
+        bin_before = self.bin_frame
         self._weigh(oid, track.heavier)
         # the physics state the attempt starts from: replay --verify re-executes the steps from it.
         # The world goes on from it reloaded (not with its own contact history, which the saved
@@ -602,7 +621,11 @@ class Runner:
             # the camera sees half the bin, and a drop that grazes the bin can change it as much as
             # one that lands in it: judged by only for a drop during the transfer whose object is
             # gone from the table (_check_drop), recorded for every attempt
+            t = time.perf_counter()  # what the frames show of the outcome: compute, as perception is
             res.bin_change_px = self._bin_change()
+            res.bin_seen = self._bin_seen(oid, bin_before) if self.rc.bin_seen_fraction > 0 else None
+            res.timings_ms["observation"] = 1000 * (time.perf_counter() - t)
+            self._stage("observation", res.timings_ms["observation"])
         share = self.frame_cost_ms.get(oid, {})
         self.compute_s += res.compute_ms / 1000  # its frame's perception was counted with the frame
         self.motion_s += res.motion_s
@@ -658,6 +681,7 @@ class Runner:
             "attempt": track.attempts, "sequence": seq if res.steps else None, "collisions": res.collisions,
             "notes": res.notes, "motion_s": res.motion_s, "timings_ms": res.timings_ms,
             "bin_change_px": res.bin_change_px,
+            **({"bin_seen": res.bin_seen} if res.bin_seen is not None else {}),
             **({"place_predicted": res.place_predicted} if res.place_predicted is not None else {}),
             **({"dropped_at": {"tcp": [float(v) for v in res.dropped_at],
                                "object_xy": np.asarray(res.dropped_box, float).tolist()}}
@@ -682,6 +706,30 @@ class Runner:
                                 after_only=True)
         return change.largest_blob
 
+    def _bin_seen(self, oid: str, before) -> dict | None:
+        """What the camera over the bin saw arrive in the bin of ``oid``'s colours between the frame
+        ``before`` the attempt and its last one (:func:`perception.change.arrived`), beside what
+        the object would show at least: its smallest face (the registered mesh's oriented box),
+        seen from the camera's height over the rim, times ``run.bin_seen_fraction``. None without
+        that camera (or a frame before)."""
+        after = self.bin_frame
+        if before is None or after is None:
+            return None
+        sc = self.world.scene
+        inner = sc.bin_inner_extents
+        box = np.array([[-inner[0] / 2, -inner[1] / 2, 0.005], [inner[0] / 2, inner[1] / 2, inner[2] + 0.2]])
+        got = arrived(before.depth, after.depth, before.rgb, after.rgb, after.K, after.T_world_camera, box, self.colours[oid],
+                      T_box_world=np.linalg.inv(sc.T_world_bin), threshold=self.rc.change_threshold)
+        mesh = self.perceived[oid].registered.mesh
+        ext = np.sort(mesh.bounding_box_oriented.primitive.extents)
+        z = float(after.T_world_camera[2, 3] - sc.table_height - inner[2])
+        face_px = float(ext[0] * ext[1] * after.K[0, 0] * after.K[1, 1] / max(z, 0.1) ** 2)
+        need = int(np.ceil(self.rc.bin_seen_fraction * face_px))
+        sig = self.colours[oid]
+        return {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
+                "hues_deg": [int(360 * i / len(sig[:-1])) for i in np.flatnonzero(sig[:-1])], "grey": bool(sig[-1]),
+                "in_bin": got.pixels >= need}
+
     def _to_bin(self, oid: str, res: AttemptResult) -> None:
         """A placed object's twin body stays in the bin, where the robot let it go lowered straight
         down onto the bin or the bodies in it (:meth:`robot.twin.Twin.drop`): an obstacle for the
@@ -704,6 +752,8 @@ class Runner:
         """After the robot moved (the new frame is taken): perceive again unless only the placed
         object left."""
         prev_frame, masks = self.reference
+        if res.placed and res.bin_seen is not None and not res.bin_seen["in_bin"]:
+            self._not_seen_in_bin(track, res)
         if res.placed:
             change = changed_region(prev_frame.depth, self.frame.depth, self.frame.K, self.frame.T_world_camera,
                                     workspace_bounds(self.config) + np.array([[0, 0, 0.01], [0, 0, 0]]),
@@ -725,6 +775,19 @@ class Runner:
         elif res.picked and (res.left_on_way_home
                              or res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED))):
             self._check_drop(track, placed_oid, res, known)
+
+    def _not_seen_in_bin(self, track: Track, res: AttemptResult) -> None:
+        """A claimed placement the camera over the bin does not show (:meth:`_bin_seen`): it fell
+        out, or lies across the wall. The claim is revised (the attempt row, outcome.json with
+        ``revised``, an event); it is perceived again where it lies (a new track where the main
+        camera sees it)."""
+        oid, seen = track.object_id, res.bin_seen
+        across = f", {seen['across_wall']} px across the wall" if seen["across_wall"] else ""
+        reason = (f"not in the bin: the camera over the bin saw {seen['pixels']} px of its colours arrive "
+                  f"in it, fewer than the {seen['needed']} px of its smallest face{across}")
+        self._revise(track, oid, placed=False, reason=reason, row_reason=reason, outcome_reason=reason)
+        res.placed = False
+        track.placed = False
 
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
         """After a claimed placement and a new perception: an object that appeared on the table
@@ -763,15 +826,25 @@ class Runner:
     def _check_drop(self, track: Track, oid: str, res: AttemptResult, known: dict[int, bool]) -> None:
         """After a drop during the transfer (or a transfer stopped on the way, the object let go
         there) and a new perception: when the object is no longer on the table (its track gone,
-        and no new one of its colour and size, :meth:`_seen_again`) and the part of the bin the
-        camera sees changed by at least ``run.bin_drop_pixels``, it fell into the bin on the way;
-        so did one wedged in the open hand after the release that was gone from it at home (in
-        the records, three of three). The claim is revised to placed (the attempt row,
+        and no new one of its colour and size, :meth:`_seen_again`) and the camera over the bin
+        shows it arrive there (:meth:`_bin_seen`), it fell into the bin on the way, as did one
+        wedged in the open hand after the release that was gone from it at home. Without that
+        camera: when the part of the bin the main camera sees changed by at least
+        ``run.bin_drop_pixels`` (drops truly in the bin changed it by 0–1236 px, drops outside by
+        0–1157 px: it cannot tell), and always for one gone from the open hand at home (in the
+        records, three of three). The claim is revised to placed (the attempt row,
         outcome.json with ``revised``, an event) and the object is not tried again; the attempt
         stays no success (a drop). It is no body of the twin (where it lies is not known)."""
         if not track.gone or self._seen_again(track, oid, known) is not None:  # it fell on the table
             return
-        if res.left_on_way_home:  # let go over the bin, wedged in the open hand, and gone from it at home
+        seen = res.bin_seen
+        if seen is not None:  # the camera over the bin tells
+            if not seen["in_bin"]:
+                return
+            way = "on the way home (wedged in the open hand after the release)" if res.left_on_way_home else "during the transfer"
+            reason = (f"fell into the bin {way}: not seen on the table, and the camera over the bin saw "
+                      f"{seen['pixels']} px of its colour arrive in it")
+        elif res.left_on_way_home:  # let go over the bin, wedged in the open hand, and gone from it at home
             reason = "fell into the bin on the way home (wedged in the open hand after the release; not seen on the table)"
         elif not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
             return
@@ -924,7 +997,7 @@ def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gu
                 return True
 
             place_next()
-            runner = Runner(config, world, twin, rec, rng, prompt, progress)
+            runner = Runner(config, world, twin, rec, rng, prompt, progress, bin_rng=np.random.default_rng([seed, 2]))
             status = "aborted"
             try:
                 runner.run(place_next)

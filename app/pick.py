@@ -168,8 +168,9 @@ class MotionPlanner:
 
 
 #: The stages "compute per object" counts: the attempt's share of its frame's perception (added by
-#: the orchestrator), grasp sampling and validation, planning; the twin bodies are counted apart.
-COMPUTE_STAGES = ("perception", "sampling", "validation", "planning")
+#: the orchestrator), grasp sampling and validation, planning, and the observation of its outcome in
+#: the frames after it (the orchestrator's change detection); the twin bodies are counted apart.
+COMPUTE_STAGES = ("perception", "sampling", "validation", "planning", "observation")
 
 
 def compute_ms(timings_ms: dict) -> float:
@@ -204,6 +205,7 @@ class AttemptResult:
     q_start: np.ndarray | None = None
     gripper_start: float = 0.0
     bin_change_px: int | None = None  # set by the orchestrator from the frame after the attempt
+    bin_seen: dict | None = None  # set by the orchestrator: what the camera over the bin saw change
     frame_after: str | None = None  # the frame the orchestrator captured after it
     gripper_command: tuple | None = None  # the gripper's set point (drive, force) when it began
     T_world_released: np.ndarray | None = None  # (4, 4) the object's body pose at the release, as believed

@@ -6,6 +6,12 @@ drop), everything is perceived again. :func:`changed_region` compares the two de
 pixel by pixel inside the workspace (a world box above the table), ignoring a mask (the picked
 object's, grown), and keeps only changes forming blobs, since sensor noise and flying pixels
 differ from frame to frame.
+
+:func:`arrived` asks a narrower question of a camera looking into a container (the bin): how much
+of a given object's colour came to lie in it, counting only the parts that lie mostly inside
+(an object across the wall, or one that knocked a neighbour of its colour about outside, is not
+in it). Colour is compared by hue (:func:`colour_signature`), which shading leaves as it is: the
+object's shaded side, seen from another camera, is darker, not another colour.
 """
 from __future__ import annotations
 
@@ -79,3 +85,95 @@ def changed_region(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndar
     n, labels, stats, _ = cv2.connectedComponentsWithStats(moved.astype(np.uint8), connectivity=8)
     largest = int(stats[1:, cv2.CC_STAT_AREA].max()) if n > 1 else 0
     return Change(moved, int(moved.sum()), largest)
+
+
+#: a pixel this saturated (HSV S, 0..1) has a hue; below it, it is grey (black, grey or white)
+HUE_MIN_SATURATION = 0.25
+#: hue bins of the signature (10 degrees each)
+HUE_BINS = 36
+
+
+def _hue_class(rgb: np.ndarray) -> np.ndarray:
+    """Per pixel of ``rgb`` (N, 3) uint8: its hue bin, or ``HUE_BINS`` where it is grey."""
+    if not np.asarray(rgb).size:
+        return np.zeros(0, np.int64)
+    hsv = cv2.cvtColor(np.asarray(rgb, np.uint8).reshape(-1, 1, 3), cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3)
+    hue = (hsv[:, 0].astype(np.int64) * HUE_BINS) // 256
+    return np.where(hsv[:, 1] >= 255 * HUE_MIN_SATURATION, hue, HUE_BINS)
+
+
+def colour_signature(rgb: np.ndarray, share: float = 0.15) -> np.ndarray:
+    """The colours of an object's pixels ``rgb`` (N, 3) uint8: (HUE_BINS + 1,) bool, the hue bins
+    holding at least ``share`` of them, and the last, grey, where at least ``share`` of them have no
+    hue. (Widening the bins by one either side let a banana's yellow take a hammer's wood, 20
+    degrees off, for its own.)"""
+    cls = _hue_class(np.asarray(rgb, np.uint8).reshape(-1, 3))
+    if not len(cls):
+        return np.zeros(HUE_BINS + 1, bool)
+    return np.bincount(cls, minlength=HUE_BINS + 1) / len(cls) >= share
+
+
+def colour_match(rgb: np.ndarray, signature: np.ndarray) -> np.ndarray:
+    """(N,) bool: which pixels of ``rgb`` (N, 3) uint8 have a colour of ``signature``."""
+    return np.asarray(signature, bool)[_hue_class(rgb)]
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """What came to lie in a box (:func:`arrived`): ``pixels`` of the colours inside it, in
+    connected parts lying mostly inside; ``across`` those inside in parts lying mostly outside
+    (across its wall); ``changed`` all pixels that moved in the box and the band around it."""
+
+    pixels: int
+    across: int
+    changed: int
+
+
+def arrived(depth_before: np.ndarray, depth_after: np.ndarray, rgb_before: np.ndarray, rgb_after: np.ndarray,
+            K: np.ndarray, T_world_camera: np.ndarray, inner: np.ndarray, signature: np.ndarray, *,
+            T_box_world: np.ndarray | None = None,
+            band: float = 0.12, threshold: float = 0.015, open_px: int = 3) -> Arrival:
+    """How much of an object of the colours ``signature`` came to lie inside ``inner`` between two frames.
+
+    Parameters
+    ----------
+    depth_before, depth_after : (H, W) z-depth, m, 0 = no reading; the same camera
+    rgb_before, rgb_after : (H, W, 3) uint8 RGB of the two frames
+    K, T_world_camera : the camera
+    inner : (2, 3) the container's inner volume [[xmin, ymin, zmin], [xmax, ymax, zmax]] (zmin its
+        floor, zmax as high as anything in it may stand), in the frame ``T_box_world`` maps the world into
+    signature : the object's colours (:func:`colour_signature` of its pixels in another frame)
+    band : m, around the box (horizontally, and down to 2 cm under its floor) the changes are also
+        followed, so that a part reaching out over the wall counts as outside
+    threshold, open_px : as :func:`changed_region`
+
+    A pixel counts where the after frame sees the box or its band, its colour is one of
+    ``signature``'s, it changed (its depth by more than ``threshold``, or its colour: it was not
+    one of them before — a mug's inside, standing on the floor, is hardly deeper than the floor
+    was) and its point lies within the box's footprint above its floor; a connected part of such
+    changes counts only when at least half of it lies so.
+    """
+    inner = np.asarray(inner, float)
+    wide = inner + np.array([[-band, -band, -0.02], [band, band, 0.0]])
+    change = changed_region(depth_before, depth_after, K, T_world_camera, wide, threshold=threshold,
+                            T_box_world=T_box_world, after_only=True, open_px=open_px)
+    seen = _in_workspace(np.asarray(depth_after, np.float32), K, T_world_camera, wide, T_box_world)
+    mask = np.zeros(seen.shape, bool)
+    mask[seen] = (colour_match(np.asarray(rgb_after)[seen], signature)
+                  & (change.changed[seen] | ~colour_match(np.asarray(rgb_before)[seen], signature)))
+    if open_px > 0:
+        mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((open_px, open_px), np.uint8)) > 0
+    if not mask.any():
+        return Arrival(0, 0, change.n_pixels)
+    pts, pix = back_project(np.asarray(depth_after, np.float32), K, mask)
+    T = T_world_camera if T_box_world is None else T_box_world @ T_world_camera
+    p = transform_points(T, pts)
+    ok = np.all((p[:, :2] >= inner[0, :2]) & (p[:, :2] <= inner[1, :2]), axis=1) & (p[:, 2] > inner[0, 2])
+    inside = np.zeros(mask.shape, bool)
+    inside[pix[ok, 0], pix[ok, 1]] = True
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    per_part = np.bincount(labels[mask], minlength=n)
+    in_part = np.bincount(labels[inside], minlength=n)
+    mostly = np.r_[False, in_part[1:] * 2 >= per_part[1:]]
+    counted = ok & mostly[labels[pix[:, 0], pix[:, 1]]]
+    return Arrival(int(counted.sum()), int(in_part[1:][~mostly[1:]].sum()), change.n_pixels)

@@ -136,7 +136,7 @@ def summarise(per_round: list[dict], attempts: list[dict]) -> dict:
             "twin_per_object_s": _median([a["twin_ms"] / 1000 for a in attempts]),
             "motion_per_object_s": _median([a["motion_s"] for a in attempts if a["motion_s"] > 0]),  # executed
             "stage_median_ms": {k: _median([a["timings_ms"].get(k) for a in attempts])
-                                for k in ("perception", "twin", "sampling", "validation", "planning")},
+                                for k in ("perception", "twin", "sampling", "validation", "planning", "observation")},
             "failure_reasons": reasons}
 
 

@@ -116,7 +116,7 @@ def test_ctrl_c_mid_pick_leaves_a_readable_aborted_record(tmp_path, monkeypatch)
     assert main(["run", "--n-objects", "2", "--seed", "1", "--out", str(out), "--quiet"]) == 130
     rec = SessionReader(out)
     assert rec.meta["status"] == "aborted" and rec.summary()["status"] == "aborted"
-    assert rec.frame_ids() == ["000"] and len(rec.object_ids()) >= 1  # what was perceived is kept
+    assert rec.frame_ids() == ["000", "000_bin"] and len(rec.object_ids()) >= 1  # what was perceived is kept
     assert all("final" in o["poses"] for o in rec.truth()["objects"])
 
 
@@ -140,7 +140,8 @@ def test_a_failing_stage_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
     rec, s = _run_two_attempts_each(tmp_path, 1)
     assert rec.meta["status"] == "complete" and s["attempts"] == 2 and s["successes"] == 0
     assert all("sampler exploded" in f["reason"] for f in s["failures"])
-    assert len(rec.frame_ids()) == 2  # looked again before the retry
+    # looked again before the retry (each frame with the camera over the bin's)
+    assert rec.frame_ids() == ["000", "000_bin", "001", "001_bin"] and s["frames"] == 2
     assert {t["attempts"] for t in s["tracks"]} == {2}
 
 
@@ -188,10 +189,9 @@ def test_an_object_that_fails_before_moving_is_tried_again_once_the_scene_change
     assert not rec.object_json(tried[0], "outcome.json")["placed"]
 
 
-def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, monkeypatch):
-    """The first placement ends with the object back on the table (moved there here, as when it
-    bounces out of the bin): the next perception sees an object of its colour and size where none
-    was, so the claim is revised (not placed: no disagreement with the truth) and it is tried again."""
+def _bounce_out(monkeypatch) -> list:
+    """The first placement ends with the object back on the table (moved there, as when it bounces
+    out of the bin), away from where it stood; returns the list the moved object's name goes in."""
     import app.orchestrator as orchestrator
     real, moved = orchestrator.attempt, []
 
@@ -209,8 +209,18 @@ def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, 
             moved.append(name)
         return res
     monkeypatch.setattr(orchestrator, "attempt", bounced_out)
+    return moved
+
+
+def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, monkeypatch):
+    """Without the camera over the bin: the first placement ends with the object back on the table
+    (made so, :func:`_bounce_out`): the next perception sees an object of its colour and size
+    where none was, so the claim is revised (not placed: no disagreement with the truth) and it is
+    tried again."""
+    moved = _bounce_out(monkeypatch)
     out = tmp_path / "s"
-    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "camera.bin_camera.enabled=false"]) == 0
     rec = SessionReader(out)
     s = rec.summary()
     assert moved and s["attempts"] == 2 and s["claimed_placed"] == 1 == s["truth_successes"], s["failures"]
@@ -220,8 +230,30 @@ def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, 
     assert any(e["event"] == "revised" for e in rec.events())
 
 
+def test_a_placement_the_camera_over_the_bin_does_not_show_is_revised(tmp_path, monkeypatch):
+    """With the camera over the bin (the default): the object bounced out onto the table (made so)
+    never shows in the bin, so the claim is revised by that camera's frame; it is tried again and
+    placed; no disagreement. Its frames are recorded beside the main camera's."""
+    moved = _bounce_out(monkeypatch)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert moved and s["attempts"] == 2 and s["claimed_placed"] == 1 == s["truth_successes"], s["failures"]
+    assert s["disagreements"] == []
+    first = rec.object_json(s["failures"][0]["object"], "outcome.json")
+    assert not first["placed"] and first["revised"]["placed"] and "camera over the bin" in first["reason"]
+    assert first["bin_seen"]["pixels"] < first["bin_seen"]["needed"]
+    second = rec.object_json(next(o for o in rec.object_ids() if rec.object_json(o, "outcome.json")
+                                  and rec.object_json(o, "outcome.json")["placed"]), "outcome.json")
+    assert second["bin_seen"]["in_bin"] and second["bin_seen"]["pixels"] >= second["bin_seen"]["needed"]
+    bins = [f for f in rec.frame_ids() if f.endswith("_bin")]
+    assert bins and all(rec.frame(f)["camera"] == "bin" for f in bins)
+    assert rec.frame("000")["camera"] == "main" and f"{rec.frame_ids()[0]}_bin" in bins
+
+
 def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tmp_path, monkeypatch):
-    """The attempt reports a drop during the transfer while the object is in the bin (made so
+    """Without the camera over the bin: the attempt reports a drop during the transfer while the object is in the bin (made so
     here); the camera's part of the bin changed (made so) and the object is no longer on the
     table: the claim is revised to placed, no disagreement, and the object is not tried again.
     With the change below ``run.bin_drop_pixels`` the claim stays a drop (a disagreement)."""
@@ -238,7 +270,7 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
     for limit, revised in ((1500, True), (100000, False)):
         out = tmp_path / f"s{limit}"
         assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
-                     "--set", f"run.bin_drop_pixels={limit}"]) == 0
+                     "--set", f"run.bin_drop_pixels={limit}", "--set", "camera.bin_camera.enabled=false"]) == 0
         rec = SessionReader(out)
         s = rec.summary()
         assert s["attempts"] == 1 and s["truth_successes"] == 1 and len(s["objects_in_bin"]) == 1, s["failures"]
@@ -253,8 +285,33 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
             assert not outcome["placed"] and "revised" not in outcome
 
 
+def test_a_drop_the_camera_over_the_bin_shows_in_it_is_claimed_placed(tmp_path, monkeypatch):
+    """The attempt reports a drop during the transfer while the object is in the bin (made so), and
+    the main camera's part of the bin did not change (made so): the camera over the bin shows it
+    arrive, so the claim is revised to placed; no disagreement."""
+    import app.orchestrator as orchestrator
+    real = orchestrator.attempt
+
+    def dropped_on_the_way(world, twin, target, **kw):
+        res = real(world, twin, target, **kw)
+        if res.placed:
+            res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
+            res.T_world_released = None  # a drop: where it went is not known
+        return res
+    monkeypatch.setattr(orchestrator, "attempt", dropped_on_the_way)
+    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    outcome = rec.object_json(rec.object_ids()[0], "outcome.json")
+    assert s["attempts"] == 1 and s["truth_successes"] == 1 and s["disagreements"] == [] and s["successes"] == 0
+    assert outcome["placed"] and outcome["revised"]["placed"] is False and outcome["bin_seen"]["in_bin"]
+    assert "camera over the bin" in outcome["notes"][-1]
+
+
 def test_an_object_wedged_in_the_open_hand_that_left_it_on_the_way_home_is_claimed_placed(tmp_path, monkeypatch):
-    """Wedged in the open hand after the release (made so), gone from it at home and not seen on
+    """Without the camera over the bin: wedged in the open hand after the release (made so), gone from it at home and not seen on
     the table (it is in the bin): claimed placed, though the camera's part of the bin did not
     change (made so); still in the hand at home (made so), it stays no placement."""
     import app.orchestrator as orchestrator
@@ -272,7 +329,8 @@ def test_an_object_wedged_in_the_open_hand_that_left_it_on_the_way_home_is_claim
     for gone in (True, False):
         left["home"] = gone
         out = tmp_path / f"s{gone}"
-        assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+        assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                     "--set", "camera.bin_camera.enabled=false"]) == 0
         rec = SessionReader(out)
         s = rec.summary()
         outcome = rec.object_json(rec.object_ids()[0], "outcome.json")

@@ -33,8 +33,10 @@ def test_export_writes_an_rrd_with_every_kind_of_entity(session, tmp_path):
     path = tmp_path / "s.rrd"
     info = export(open_record(session), path)
     assert path.stat().st_size > 0 and not list(tmp_path.glob(".*.tmp"))
-    # the first frame, the one after the attempt, and the runner's last look before the end
-    assert info["frames"] == len(open_record(session).reader.frame_ids()) == 3 and info["attempts"] == 1
+    # the first frame, the one after the attempt, and the runner's last look before the end, each
+    # with the camera over the bin's
+    fids = open_record(session).reader.frame_ids()
+    assert info["frames"] == len(fids) == 6 and sum(f.endswith("_bin") for f in fids) == 3 and info["attempts"] == 1
     chunks = list(RrdReader(path).stream())
     by_entity = {}
     for ch in chunks:
@@ -43,7 +45,7 @@ def test_export_writes_an_rrd_with_every_kind_of_entity(session, tmp_path):
     k = next(i for i, st in enumerate(steps) if st.name == "transfer")
     transfer = f"/world/objects/obj_000/trajectory/{k:02d}_transfer"
     for entity in ("/world/scene", "/world/camera", "/world/camera/rgb", "/world/camera/depth",
-                   "/world/camera/masks", "/world/objects/obj_000/mesh", "/world/objects/obj_000/grasp", transfer):
+                   "/world/camera/masks", "/world/bin_camera", "/world/bin_camera/rgb", "/world/bin_camera/depth", "/world/objects/obj_000/mesh", "/world/objects/obj_000/grasp", transfer):
         assert entity in by_entity, (entity, sorted(by_entity))
     assert "attempt" in by_entity[transfer][0].timeline_names
     # one TCP path per executed arm step

@@ -1,7 +1,7 @@
 """Scene change between two depth frames: moved objects are found, noise and ignored masks are not."""
 import numpy as np
 
-from perception.change import changed_region
+from perception.change import arrived, changed_region, colour_match, colour_signature
 from perception.transforms import look_at
 
 H, W = 120, 160
@@ -64,3 +64,71 @@ def test_after_only_counts_what_came_to_lie_in_the_workspace_not_what_hides_it()
     assert changed_region(a, hidden, K, T, WORKSPACE).largest_blob >= 1000
     assert changed_region(a, hidden, K, T, WORKSPACE, after_only=True).largest_blob == 0
     assert changed_region(a, arrived, K, T, WORKSPACE, after_only=True).largest_blob >= 1000
+
+
+# ---- arrived: what of an object's colour came to lie in a container
+INNER = np.array([[-0.2, -0.15, 0.005], [0.2, 0.15, 0.5]])  # a bin's inner volume, world frame here
+
+
+RED, BLUE = (200, 30, 30), (30, 30, 200)
+
+
+def signature(*colours):
+    return colour_signature(np.array(colours, np.uint8))
+
+
+def painted(boxes, colour=RED):
+    """RGB of the table scene: grey, with the boxes (as for :func:`table_scene`) in ``colour``."""
+    rgb = np.full((H, W, 3), 120, np.uint8)
+    for u0, v0, u1, v1, _ in boxes:
+        rgb[v0:v1, u0:u1] = colour
+    return rgb
+
+
+def test_an_object_of_its_colour_inside_the_walls_has_arrived():
+    rng = np.random.default_rng(4)
+    block = (60, 45, 90, 70, 0.1)  # ~0.17 x 0.15 m in the middle of the bin
+    before, after = table_scene(rng, []), table_scene(rng, [block])
+    grey = painted([])
+    got = arrived(before, after, grey, painted([block]), K, T, INNER, signature(RED))
+    assert got.pixels >= 0.9 * 30 * 25 and got.across == 0
+    # shaded (darker), it is the same colour; another colour's object is not the one asked about
+    assert arrived(before, after, grey, painted([block], (100, 15, 15)), K, T, INNER, signature(RED)).pixels >= 600
+    assert arrived(before, after, grey, painted([block], BLUE), K, T, INNER, signature(RED)).pixels == 0
+    assert arrived(before, after, grey, painted([block], BLUE), K, T, INNER, signature(RED, BLUE)).pixels >= 600
+    # the same red where there was red (a box already there): no change, nothing arrived
+    assert arrived(after, after, painted([block]), painted([block]), K, T, INNER, signature(RED)).pixels == 0
+
+
+def test_a_hollow_object_counts_by_its_colour_where_its_depth_hardly_changed():
+    """A mug standing in the bin, seen from above: its inside lies a few millimetres over the floor
+    (no depth change), but it is the mug's colour where the floor's was."""
+    rng = np.random.default_rng(6)
+    rim, inside = (60, 45, 90, 70, 0.1), (64, 49, 86, 66, 0.01)
+    before, after = table_scene(rng, []), table_scene(rng, [rim, inside])
+    got = arrived(before, after, painted([]), painted([rim], BLUE), K, T, INNER, signature(BLUE))
+    assert got.pixels >= 0.9 * 30 * 25 > 1.5 * got.changed  # the changed depth alone: the rim
+
+
+def test_an_object_across_the_wall_or_beside_the_bin_has_not_arrived():
+    rng = np.random.default_rng(5)
+    across = (100, 45, 140, 70, 0.1)  # from x ~ 0.12 m (inside) to ~ 0.36 m (outside the 0.2 m wall)
+    beside = (130, 45, 150, 70, 0.1)
+    before, grey = table_scene(rng, []), painted([])
+    got = arrived(before, table_scene(rng, [across]), grey, painted([across]), K, T, INNER, signature(RED))
+    assert got.pixels == 0 and got.across > 0
+    got = arrived(before, table_scene(rng, [beside]), grey, painted([beside]), K, T, INNER, signature(RED))
+    assert got.pixels == 0 and got.across == 0
+    assert arrived(before, table_scene(rng, []), grey, grey, K, T, INNER, signature(RED)).changed == 0
+
+
+def test_a_colour_signature_keeps_an_objects_hues_whatever_the_shading_and_its_greys():
+    yellow, green_tip, grey, wood = (220, 190, 30), (90, 160, 40), (128, 128, 128), (150, 100, 50)
+    banana = signature(*[yellow] * 80, *[green_tip] * 20)
+    assert colour_match(np.array([yellow, (110, 95, 15), green_tip], np.uint8), banana).all()
+    # nor red, blue, grey, the bin's green or a hammer's wood (hue 30 degrees against the banana's 50)
+    assert not colour_match(np.array([RED, BLUE, grey, (60, 100, 70), wood], np.uint8), banana).any()
+    hammer = signature(*[wood] * 60, *[grey] * 40)
+    assert colour_match(np.array([grey, (40, 40, 40), wood, (75, 50, 25)], np.uint8), hammer).all()
+    assert not colour_match(np.array([grey], np.uint8), signature(RED)).any()
+    assert not signature().any()
