@@ -48,9 +48,7 @@ camera:
     max_range: 3.0            # m, no reading beyond
   bin_camera:                 # a second camera over the bin, with the camera's intrinsics and noise
     enabled: true             # after each attempt it shows what the bin holds: the runner's judgement of a placement or a drop
-    eye: [0.22, 0.42, 1.65]   # m, its position (0.9 m over the bin's centre)
-    target: [0.22, 0.42, 0.75] # m, point looked at (straight down)
-    up: [0.0, 1.0, 0.0]       # world direction shown upward (not along the view)
+    height: 0.9               # m over the table, straight above the bin's centre, looking down (image up: the bin's +y axis); it follows world.bin
 
 objects:
   n_objects: 3                # objects placed when --n-objects is not given

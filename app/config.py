@@ -93,9 +93,7 @@ class NoiseConfig:
 @dataclass(frozen=True)
 class BinCameraConfig:
     enabled: bool = field(default=True, metadata=spec(doc="a second camera over the bin (the camera's intrinsics and noise): after each attempt it shows what the bin holds, for the runner's judgement of a placement or a drop"))
-    eye: tuple[float, float, float] = field(default=(0.22, 0.42, 1.65), metadata=spec("m", lo=-5, hi=5, doc="its position, world (0.9 m over the bin's centre)"))
-    target: tuple[float, float, float] = field(default=(0.22, 0.42, 0.75), metadata=spec("m", lo=-5, hi=5, doc="point looked at, world (straight down)"))
-    up: tuple[float, float, float] = field(default=(0.0, 1.0, 0.0), metadata=spec(lo=-1, hi=1, doc="world direction shown upward (not along the view)"))
+    height: float = field(default=0.9, metadata=spec("m", lo=0.2, hi=3.0, doc="over the table, straight above the bin's centre, looking down (image up: the bin's +y axis); it follows world.bin"))
 
 
 @dataclass(frozen=True)

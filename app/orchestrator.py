@@ -27,13 +27,13 @@
    ids, so each object folder records one attempt) and retries.
 3. **attempt** it (:func:`app.pick.attempt`: grasps validated in the twin, motions planned
    against the twin, steps executed in the world, the gripper observed).
-4. **observe**: a new frame after anything moved (the change in the bin's visible part is recorded
-   with the outcome), and with it one of the camera over the bin (``camera.bin_camera``,
+4. **observe**: a new frame after anything moved, and with it one of the camera over the bin (``camera.bin_camera``,
    ``frames/<fid>_bin/``): a claimed placement whose object that camera does not show arriving in
    the bin (:meth:`Runner._bin_seen`: its colours, in parts lying mostly inside the walls, at least
    ``run.bin_seen_fraction`` of its smallest face) is revised to no placement and everything is
    perceived again (:meth:`Runner._not_seen_in_bin`); a drop on the way that it shows in the bin,
-   the object gone from the table, is revised to placed. After a claimed placement, when nothing else in
+   the object gone from the table, is revised to placed (without that camera, the change in the
+   main camera's part of the bin is recorded with the outcome). After a claimed placement, when nothing else in
    the workspace changed (:func:`perception.change.changed_region`, the placed object's mask
    ignored), the twin keeps that body in the bin (where it was let go, dropped straight down onto
    what lies there); otherwise (a miss, a drop, a nudged neighbour) everything is perceived again,
@@ -618,12 +618,13 @@ class Runner:
         if res.steps:  # the robot moved: look at the scene (the twin is updated by observe())
             self.capture()
             res.frame_after = self.fid
-            # the camera sees half the bin, and a drop that grazes the bin can change it as much as
-            # one that lands in it: judged by only for a drop during the transfer whose object is
-            # gone from the table (_check_drop), recorded for every attempt
             t = time.perf_counter()  # what the frames show of the outcome: compute, as perception is
-            res.bin_change_px = self._bin_change()
             res.bin_seen = self._bin_seen(oid, bin_before) if self.rc.bin_seen_fraction > 0 else None
+            if res.bin_seen is None:
+                # without the camera over the bin: the main camera sees half the bin, and a drop that
+                # grazes it can change it as much as one that lands in it: judged by only for a drop
+                # during the transfer whose object is gone from the table (_check_drop)
+                res.bin_change_px = self._bin_change()
             res.timings_ms["observation"] = 1000 * (time.perf_counter() - t)
             self._stage("observation", res.timings_ms["observation"])
         share = self.frame_cost_ms.get(oid, {})

@@ -34,6 +34,20 @@ class Change:
     largest_blob: int
 
 
+def _depths(depth_before, depth_after) -> tuple[np.ndarray, np.ndarray]:
+    a, b = np.asarray(depth_before, np.float32), np.asarray(depth_after, np.float32)
+    if a.shape != b.shape:
+        raise ValueError(f"depth images differ in shape: {a.shape} vs {b.shape}")
+    return a, b
+
+
+def _opened(mask: np.ndarray, open_px: int) -> np.ndarray:
+    """``mask`` with what a square of ``open_px`` does not fit removed (isolated noise)."""
+    if open_px <= 0:
+        return mask
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((open_px, open_px), np.uint8)) > 0
+
+
 def _in_workspace(depth: np.ndarray, K: np.ndarray, T_world_camera: np.ndarray, workspace: np.ndarray,
                   T_box_world: np.ndarray | None) -> np.ndarray:
     valid = depth > 0
@@ -68,20 +82,14 @@ def changed_region(depth_before: np.ndarray, depth_after: np.ndarray, K: np.ndar
     -------
     Change
     """
-    a, b = np.asarray(depth_before, np.float32), np.asarray(depth_after, np.float32)
-    if a.shape != b.shape:
-        raise ValueError(f"depth images differ in shape: {a.shape} vs {b.shape}")
+    a, b = _depths(depth_before, depth_after)
     region = _in_workspace(b, K, T_world_camera, workspace, T_box_world)
     if not after_only:
         region |= _in_workspace(a, K, T_world_camera, workspace, T_box_world)
-    both = (a > 0) & (b > 0)
-    moved = region & both & (np.abs(a - b) > threshold)
     if ignore is not None:
         grown = cv2.dilate(np.asarray(ignore, np.uint8), np.ones((2 * ignore_grow_px + 1,) * 2, np.uint8)) > 0
-        moved &= ~grown
-    if open_px > 0:
-        kernel = np.ones((open_px, open_px), np.uint8)
-        moved = cv2.morphologyEx(moved.astype(np.uint8), cv2.MORPH_OPEN, kernel) > 0
+        region &= ~grown
+    moved = _opened(region & (a > 0) & (b > 0) & (np.abs(a - b) > threshold), open_px)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(moved.astype(np.uint8), connectivity=8)
     largest = int(stats[1:, cv2.CC_STAT_AREA].max()) if n > 1 else 0
     return Change(moved, int(moved.sum()), largest)
@@ -155,17 +163,16 @@ def arrived(depth_before: np.ndarray, depth_after: np.ndarray, rgb_before: np.nd
     """
     inner = np.asarray(inner, float)
     wide = inner + np.array([[-band, -band, -0.02], [band, band, 0.0]])
-    change = changed_region(depth_before, depth_after, K, T_world_camera, wide, threshold=threshold,
-                            T_box_world=T_box_world, after_only=True, open_px=open_px)
-    seen = _in_workspace(np.asarray(depth_after, np.float32), K, T_world_camera, wide, T_box_world)
+    a, b = _depths(depth_before, depth_after)
+    seen = _in_workspace(b, K, T_world_camera, wide, T_box_world)  # what the after frame sees there
+    moved = _opened(seen & (a > 0) & (np.abs(a - b) > threshold), open_px)
     mask = np.zeros(seen.shape, bool)
     mask[seen] = (colour_match(np.asarray(rgb_after)[seen], signature)
-                  & (change.changed[seen] | ~colour_match(np.asarray(rgb_before)[seen], signature)))
-    if open_px > 0:
-        mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((open_px, open_px), np.uint8)) > 0
+                  & (moved[seen] | ~colour_match(np.asarray(rgb_before)[seen], signature)))
+    mask = _opened(mask, open_px)
     if not mask.any():
-        return Arrival(0, 0, change.n_pixels)
-    pts, pix = back_project(np.asarray(depth_after, np.float32), K, mask)
+        return Arrival(0, 0, int(moved.sum()))
+    pts, pix = back_project(b, K, mask)
     T = T_world_camera if T_box_world is None else T_box_world @ T_world_camera
     p = transform_points(T, pts)
     ok = np.all((p[:, :2] >= inner[0, :2]) & (p[:, :2] <= inner[1, :2]), axis=1) & (p[:, 2] > inner[0, 2])
@@ -176,4 +183,4 @@ def arrived(depth_before: np.ndarray, depth_after: np.ndarray, rgb_before: np.nd
     in_part = np.bincount(labels[inside], minlength=n)
     mostly = np.r_[False, in_part[1:] * 2 >= per_part[1:]]
     counted = ok & mostly[labels[pix[:, 0], pix[:, 1]]]
-    return Arrival(int(counted.sum()), int(in_part[1:][~mostly[1:]].sum()), change.n_pixels)
+    return Arrival(int(counted.sum()), int(in_part[1:][~mostly[1:]].sum()), int(moved.sum()))

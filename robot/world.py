@@ -132,6 +132,14 @@ class PlacedObject:
     poses: dict[str, dict] = field(default_factory=dict)
 
 
+def bin_camera_pose(scene, height: float) -> np.ndarray:
+    """(4, 4) camera-to-world pose of the camera over the bin: ``height`` over the table, straight
+    above the bin's centre, looking down, the bin's +y axis up in its image."""
+    T = scene.T_world_bin
+    centre = np.array([T[0, 3], T[1, 3], scene.table_height])
+    return look_at(centre + [0.0, 0.0, height], centre, T[:3, 1])
+
+
 class World(Simulation):
     """Table, bin, robot, camera and true objects in one PyBullet client.
 
@@ -145,9 +153,9 @@ class World(Simulation):
         super().__init__(config, gui)
         self.gui = gui
         self.camera = Camera(config.camera)
-        bc = config.camera.bin_camera
         #: the camera over the bin (the same sensor, looking down into it), or None
-        self.bin_camera = Camera(config.camera, look_at(bc.eye, bc.target, bc.up)) if bc.enabled else None
+        self.bin_camera = (Camera(config.camera, bin_camera_pose(self.scene, config.camera.bin_camera.height))
+                           if config.camera.bin_camera.enabled else None)
         self.objects: dict[str, PlacedObject] = {}
 
     def reload(self, state: Path) -> None:

@@ -161,6 +161,10 @@ def test_the_camera_over_the_bin_sees_all_of_the_bin_and_records_its_poses(rng):
         # at home the arm hangs over the bin's front corner by less than a centimetre
         assert not np.any((np.abs(arm[:, 0]) < half[0] - 0.01) & (np.abs(arm[:, 1]) < half[1] - 0.01))
         assert all("000_bin" in o.poses for o in world.objects.values())
+    with World(noiseless().replace({"world.bin.position": [0.3, 0.45], "world.bin.yaw": 0.5})) as world:
+        T = world.bin_camera.T_world_camera  # it follows the bin, turned with it
+        assert np.allclose(T[:2, 3], [0.3, 0.45]) and np.isclose(T[2, 3], world.scene.table_height + 0.9)
+        assert np.allclose(T[:3, 2], [0, 0, -1]) and np.allclose(-T[:3, 1], world.scene.T_world_bin[:3, 1])
     with World(noiseless().replace({"camera.bin_camera.enabled": False})) as world:
         assert world.bin_camera is None
         with pytest.raises(ValueError, match="camera.bin_camera.enabled"):
