@@ -172,17 +172,21 @@ def robot_info(world: World) -> dict:
             "tcp_offset": spec_.tcp_offset.tolist()}
 
 
+def oriented_extents(mesh) -> np.ndarray:
+    """(3,) a mesh's oriented-bounding-box extents, ascending: its size however it is turned (the
+    world-axis box where it has no oriented one: a degenerate hull, too few or coplanar points)."""
+    try:
+        return np.sort(mesh.bounding_box_oriented.primitive.extents)
+    except Exception:
+        return np.sort(mesh.extents)
+
+
 def same_size(a, b, tolerance: float) -> bool:
-    """Whether two meshes' sorted oriented-bounding-box extents agree within ``tolerance`` (a
-    fraction of ``b``'s): the size of an object however it is turned (the world-axis boxes of a
-    33 cm hammer on the table and fallen out of the bin, turned otherwise, were 21 and 15 cm wide;
-    it was not recognised, and both its placements were claimed)."""
-    def size(m) -> np.ndarray:
-        try:
-            return np.sort(m.bounding_box_oriented.primitive.extents)
-        except Exception:  # a degenerate hull (too few or coplanar points): the world-axis box
-            return np.sort(m.extents)
-    sa, sb = size(a), size(b)
+    """Whether two meshes' :func:`oriented_extents` agree within ``tolerance`` (a fraction of
+    ``b``'s): the size of an object however it is turned (the world-axis boxes of a 33 cm hammer
+    on the table and fallen out of the bin, turned otherwise, were 21 and 15 cm wide; it was not
+    recognised, and both its placements were claimed)."""
+    sa, sb = oriented_extents(a), oriented_extents(b)
     return bool(np.all(np.abs(sa - sb) <= tolerance * sb))
 
 
@@ -721,8 +725,7 @@ class Runner:
         box = np.array([[-inner[0] / 2, -inner[1] / 2, 0.005], [inner[0] / 2, inner[1] / 2, inner[2] + 0.2]])
         got = arrived(before.depth, after.depth, before.rgb, after.rgb, after.K, after.T_world_camera, box, self.colours[oid],
                       T_box_world=np.linalg.inv(sc.T_world_bin), threshold=self.rc.change_threshold)
-        mesh = self.perceived[oid].registered.mesh
-        ext = np.sort(mesh.bounding_box_oriented.primitive.extents)
+        ext = oriented_extents(self.perceived[oid].registered.mesh)
         z = float(after.T_world_camera[2, 3] - sc.table_height - inner[2])
         face_px = float(ext[0] * ext[1] * after.K[0, 0] * after.K[1, 1] / max(z, 0.1) ** 2)
         need = int(np.ceil(self.rc.bin_seen_fraction * face_px))

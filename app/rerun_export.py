@@ -115,17 +115,13 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
             t = int(fid.split("_")[0])  # a bin camera's frame "003_bin" goes with frame 003
             T = f["T_world_camera"]
             h, w = f["depth"].shape
-            if f["camera"] != "main":  # another camera (over the bin): its images, no masks
-                cam = f"world/{f['camera']}_camera"
-                log(cam, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
-                    rr.Pinhole(image_from_camera=f["K"], resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF), frame=t)
-                log(f"{cam}/rgb", rr.Image(f["rgb"]), frame=t)
-                log(f"{cam}/depth", rr.DepthImage(f["depth"], meter=1.0), frame=t)
-                continue
-            log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+            cam = "world/camera" if f["camera"] == "main" else f"world/{f['camera']}_camera"
+            log(cam, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
                 rr.Pinhole(image_from_camera=f["K"], resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF), frame=t)
-            log("world/camera/rgb", rr.Image(f["rgb"]), frame=t)
-            log("world/camera/depth", rr.DepthImage(f["depth"], meter=1.0), frame=t)
+            log(f"{cam}/rgb", rr.Image(f["rgb"]), frame=t)
+            log(f"{cam}/depth", rr.DepthImage(f["depth"], meter=1.0), frame=t)
+            if f["camera"] != "main":  # another camera (over the bin): its images only, no masks
+                continue
             seg = np.zeros((h, w), np.uint16)
             for oid in (o for o in oids if frame_of.get(o) == fid):
                 m = reader.mask(oid)

@@ -252,11 +252,9 @@ def test_a_placement_the_camera_over_the_bin_does_not_show_is_revised(tmp_path, 
     assert rec.frame("000")["camera"] == "main" and f"{rec.frame_ids()[0]}_bin" in bins
 
 
-def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tmp_path, monkeypatch):
-    """Without the camera over the bin: the attempt reports a drop during the transfer while the object is in the bin (made so
-    here); the camera's part of the bin changed (made so) and the object is no longer on the
-    table: the claim is revised to placed, no disagreement, and the object is not tried again.
-    With the change below ``run.bin_drop_pixels`` the claim stays a drop (a disagreement)."""
+def _dropped_on_the_way(monkeypatch, *, bin_change_px: int) -> None:
+    """Every placement reports a drop during the transfer instead (the object lies in the bin), and
+    the main camera's part of the bin changed by ``bin_change_px``."""
     import app.orchestrator as orchestrator
     real = orchestrator.attempt
 
@@ -264,9 +262,18 @@ def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tm
         res = real(world, twin, target, **kw)
         if res.placed:
             res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
+            res.T_world_released = None  # a drop: where it went is not known
         return res
     monkeypatch.setattr(orchestrator, "attempt", dropped_on_the_way)
-    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 5000)
+    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: bin_change_px)
+
+
+def test_an_object_dropped_into_the_bin_during_the_transfer_is_claimed_placed(tmp_path, monkeypatch):
+    """Without the camera over the bin: the attempt reports a drop during the transfer while the object is in the bin (made so
+    here); the camera's part of the bin changed (made so) and the object is no longer on the
+    table: the claim is revised to placed, no disagreement, and the object is not tried again.
+    With the change below ``run.bin_drop_pixels`` the claim stays a drop (a disagreement)."""
+    _dropped_on_the_way(monkeypatch, bin_change_px=5000)
     for limit, revised in ((1500, True), (100000, False)):
         out = tmp_path / f"s{limit}"
         assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
@@ -289,17 +296,7 @@ def test_a_drop_the_camera_over_the_bin_shows_in_it_is_claimed_placed(tmp_path, 
     """The attempt reports a drop during the transfer while the object is in the bin (made so), and
     the main camera's part of the bin did not change (made so): the camera over the bin shows it
     arrive, so the claim is revised to placed; no disagreement."""
-    import app.orchestrator as orchestrator
-    real = orchestrator.attempt
-
-    def dropped_on_the_way(world, twin, target, **kw):
-        res = real(world, twin, target, **kw)
-        if res.placed:
-            res.placed, res.reason = False, "dropped during the transfer (made so by the test)"
-            res.T_world_released = None  # a drop: where it went is not known
-        return res
-    monkeypatch.setattr(orchestrator, "attempt", dropped_on_the_way)
-    monkeypatch.setattr(orchestrator.Runner, "_bin_change", lambda self: 0)
+    _dropped_on_the_way(monkeypatch, bin_change_px=0)
     out = tmp_path / "s"
     assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
     rec = SessionReader(out)
