@@ -49,6 +49,7 @@ camera:
   bin_camera:                 # a second camera over the bin, with the camera's intrinsics and noise
     enabled: true             # after each attempt it shows what the bin holds: the runner's judgement of a placement or a drop
     height: 0.9               # m over the table, straight above the bin's centre, looking down (image up: the bin's +y axis); it follows world.bin
+    beside: 0.2               # m, it also shows the table this far beside the bin's walls (outside the workspace): objects fallen there are perceived and picked like those in the workspace (0: not looked for)
 
 objects:
   n_objects: 3                # objects placed when --n-objects is not given

@@ -94,6 +94,7 @@ class NoiseConfig:
 class BinCameraConfig:
     enabled: bool = field(default=True, metadata=spec(doc="a second camera over the bin (the camera's intrinsics and noise): after each attempt it shows what the bin holds, for the runner's judgement of a placement or a drop"))
     height: float = field(default=0.9, metadata=spec("m", lo=0.2, hi=3.0, doc="over the table, straight above the bin's centre, looking down (image up: the bin's +y axis); it follows world.bin"))
+    beside: float = field(default=0.2, metadata=spec("m", lo=0.0, hi=1.0, doc="it also shows the table this far beside the bin's walls (outside the workspace): objects fallen there are perceived and picked like those in the workspace (0: not looked for)"))
 
 
 @dataclass(frozen=True)

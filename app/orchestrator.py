@@ -6,6 +6,12 @@
    (:func:`app.perceive.perceive`); the prompt selects the *targets* among them
    (:func:`perception.segmentation.prompt.select`); every registered object, target or not,
    becomes a twin body (:func:`robot.bodies.make_body`) so that grasps and motions avoid it.
+   With the camera over the bin (``camera.bin_camera``, ``beside`` > 0) and the arm at home, the
+   table beside the bin is perceived too from that camera's frame
+   (:func:`app.beside_bin.perceive_beside_bin`: objects that fell out of the bin or off the hand
+   over its wall lie there, outside the main camera's view; what lies across the wall or was
+   perceived by the main camera too is left out); those objects' ``perception.json`` names the
+   bin camera's frame (``003_bin``), and they are tracked and picked like the others.
 2. **choose** the next target: not yet placed, fewer than ``run.max_attempts_per_object``
    grasp attempts that moved the robot (a push is none), not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
@@ -85,6 +91,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from app.beside_bin import object_bounds, perceive_beside_bin
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
 from app.place import bin_view
@@ -255,13 +262,16 @@ class Runner:
         self.config, self.world, self.twin, self.rec, self.rng = config, world, twin, rec, rng
         # the camera over the bin's noise draws apart: with it or without, the run is the same
         self.bin_rng = bin_rng if bin_rng is not None else np.random.default_rng(2)
-        self.bin_frame = None  # the last frame of the camera over the bin (None: there is none)
+        self.bin_frame = self.bin_render = None  # the last frame of the camera over the bin and its render (None: there is none)
         self.prompt, self.progress = prompt, progress
         self.rc: RunConfig = config.run
         self.exec_cfg: ExecutionConfig = config.execution
         self.tracks: list[Track] = []
         self.perceived: dict[str, PerceivedObject] = {}
         self.colours: dict[str, np.ndarray] = {}  # object id -> its colours (perception.change.colour_signature)
+        self.seen_in: dict[str, str] = {}  # object id -> the frame it was perceived in (the main camera's, or the one over the bin)
+        self.beside_bin: set[str] = set()  # object ids perceived beside the bin, by the camera over it
+        self.bin_frame_home = False  # the arm stood at home when the last frame over the bin was taken
         self.n_objects = 0
         self.n_frames = 0
         self.sequence = 0
@@ -304,7 +314,8 @@ class Runner:
         self.rec.write_frame(fid, frame.rgb, frame.depth, frame.K, frame.T_world_camera)
         if self.world.bin_camera is not None:  # and into the bin, at the same moment
             bfid = bin_frame_id(fid)
-            self.bin_frame, _ = self.world.capture_bin(self.bin_rng, bfid)
+            self.bin_frame, self.bin_render = self.world.capture_bin(self.bin_rng, bfid)
+            self.bin_frame_home = bool(np.allclose(self.world.arm.q(), self.world.arm.spec.home, atol=0.05))
             b = self.bin_frame
             self.rec.write_frame(bfid, b.rgb, b.depth, b.K, b.T_world_camera, camera="bin")
         self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
@@ -327,8 +338,14 @@ class Runner:
         result = perceive(self.frame, self.config, "", seed=seed,
                           truth=self.render.body,
                           exclude_ids=set(self.world.static_ids.values()) | {self.world.arm.body})
+        # and the table beside the bin, where objects fallen out of it lie, from the camera over it
+        seen = [(p, self.fid) for p in result.objects]
+        beside = self._perceive_beside_bin(seed, result.objects)
+        if beside is not None:
+            seen += [(p, self.bin_frame.frame_id) for p in beside.objects]
         perception_ms = 1000 * (time.perf_counter() - t0)
-        dets = [p.detection for p in result.objects]
+        objects = [p for p, _ in seen]
+        dets = [p.detection for p in objects]
         targets = set(range(len(dets)))
         if self.prompt.strip():
             try:
@@ -339,21 +356,25 @@ class Runner:
                 msg = f"prompt selection failed ({e}); every object is a target"
             self.rec.event("segmentation", "prompt", frame=self.fid, prompt=self.prompt, message=msg,
                            targets=len(targets))
-        in_bin = lying_in_bin(result.objects, self.twin.scene)
+        in_bin = lying_in_bin(objects, self.twin.scene)
         if in_bin & targets:
             self.rec.event("segmentation", "in_bin", frame=self.fid, objects=len(in_bin & targets))
         targets -= in_bin
-        self.progress(f"frame {self.fid}: {len(result.objects)} objects perceived in {perception_ms:.0f} ms "
-                      f"({result.message})")
+        message = result.message + (f"; {beside.message} ({len(beside.objects)} kept)" if beside is not None else "")
+        self.progress(f"frame {self.fid}: {len(objects)} objects perceived in {perception_ms:.0f} ms ({message})")
         self._stage("perception", perception_ms)
         body_ms = 0.0
         ids = []
-        for i, p in enumerate(result.objects):
+        frames = {self.fid: self.frame, **({self.bin_frame.frame_id: self.bin_frame} if beside is not None else {})}
+        for i, (p, fid) in enumerate(seen):
             oid = object_id(self.n_objects)
             self.n_objects += 1
             ids.append(oid)
             self.perceived[oid] = p
-            self.colours[oid] = colour_signature(self.frame.rgb[p.detection.mask])
+            self.seen_in[oid] = fid
+            if i >= len(result.objects):
+                self.beside_bin.add(oid)
+            self.colours[oid] = colour_signature(frames[fid].rgb[p.detection.mask])
             if p.ok:
                 t = time.perf_counter()
                 bounds = np.asarray(p.registered.mesh.bounds)
@@ -378,17 +399,21 @@ class Runner:
                                        "twin": body_ms / max(len(ids), 1)}
         self.compute_s += (perception_ms + body_ms) / 1000
         tracks = self._match(ids, targets)
-        for oid in ids:
+        n_main = len(result.objects)  # fragment_of: an index among its own frame's objects
+        for k, oid in enumerate(ids):
             p = self.perceived[oid]
-            self.perceived_in[oid] = (self.fid, seed)
+            fid = self.seen_in[oid]
+            self.perceived_in[oid] = (fid, seed)
             track = tracks[oid]
-            record_perceived(self.rec, oid, self.fid, p, track=track,
+            host = None if p.fragment_of is None else ids[p.fragment_of + (n_main if k >= n_main else 0)]
+            record_perceived(self.rec, oid, fid, p, track=track,
                              target=track is not None and self.tracks[track].target,
                              body_from=self.body_from.get(oid), seed=seed,
-                             fragment_of=None if p.fragment_of is None else ids[p.fragment_of])
-            self.rec.event("perception", "object", object=oid, frame=self.fid, ok=p.ok, reason=p.reason,
+                             fragment_of=host)
+            self.rec.event("perception", "object", object=oid, frame=fid, ok=p.ok, reason=p.reason,
                            label=p.detection.label, track=tracks[oid])
-        self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids})
+        self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids
+                                       if self.seen_in[oid] == self.fid})
 
     def _renew(self, track: Track) -> None:
         """Give the track's perception, attempted before in an earlier scene, a new object id for
@@ -400,13 +425,17 @@ class Runner:
         self.n_objects += 1
         p = self.perceived[new] = self.perceived[old]
         self.colours[new] = self.colours[old]
+        self.seen_in[new] = self.seen_in[old]
+        if old in self.beside_bin:
+            self.beside_bin.add(new)
         body, bounds = self.bodies.pop(old)
         self.twin.remove_body(old)
         self.twin.add_body(new, body)
         self.bodies[new] = (body, bounds)
         self.body_from[new] = self.body_from.get(old, old)
         self.frame_cost_ms[new] = {"perception": 0.0, "twin": 0.0}  # counted with its first attempt
-        self.reference[1][new] = self.reference[1].get(old, p.detection.mask)
+        if old not in self.beside_bin:  # a mask in the main camera's frames
+            self.reference[1][new] = self.reference[1].get(old, p.detection.mask)
         fid, seed = self.perceived_in[new] = self.perceived_in[old]
         track.object_id = new
         track.history.append(new)
@@ -415,10 +444,29 @@ class Runner:
         self.rec.event("perception", "object", object=new, frame=fid, ok=p.ok, reason=p.reason,
                        label=p.detection.label, track=track.id, renewed_from=old)
 
+    def _perceive_beside_bin(self, seed: int, main: list[PerceivedObject]):
+        """The objects on the table beside the bin in the last frame of the camera over it
+        (:func:`app.beside_bin.perceive_beside_bin`; those the main camera perceived too left
+        out), or None: no such camera, ``camera.bin_camera.beside`` 0, the arm was not at home
+        (it would stand in that view) or nothing stands there."""
+        if self.bin_frame is None or self.config.camera.bin_camera.beside <= 0 or not self.bin_frame_home:
+            return None
+        avoid = [b for b in map(object_bounds, main) if b is not None]
+        result, notes = perceive_beside_bin(self.bin_frame, self.config, self.twin.scene, seed=seed, avoid=avoid,
+                                            truth=self.bin_render.body,
+                                            exclude_ids=set(self.world.static_ids.values()) | {self.world.arm.body})
+        if result is None:
+            return None
+        self.rec.event("perception", "beside_bin", frame=self.bin_frame.frame_id, objects=len(result.objects),
+                       left_out=notes)
+        return result
+
     def _position(self, oid: str) -> np.ndarray:
         p = self.perceived[oid]
         if p.registered is not None:
             return np.asarray(p.registered.mesh.bounds.mean(0), float)
+        if p.points is not None and len(p.points):
+            return np.asarray(p.points, float).mean(0)
         pts, _ = self.frame.points_world(p.detection.mask)
         return pts.mean(0) if len(pts) else np.full(3, np.nan)
 

@@ -70,15 +70,17 @@ def _backend(section):
 
 
 def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np.ndarray | None = None,
-             exclude_ids: set[int] | None = None) -> PerceptionResult:
+             exclude_ids: set[int] | None = None, workspace: np.ndarray | None = None) -> PerceptionResult:
     """Run every perception stage on ``frame`` for the objects the prompt selects.
 
+    ``workspace``: (2, 3) world box where objects may stand (None: :func:`workspace_bounds`).
     ``truth`` (the simulator's segmentation buffer) and ``exclude_ids`` are used only by the oracle
     segmentation, a debugging backend.
     """
     name, params = _backend(config.segmentation)
     t0 = time.perf_counter()
-    seg = SEGMENTERS[name](frame, prompt, params, workspace=workspace_bounds(config), truth=truth,
+    workspace = workspace_bounds(config) if workspace is None else workspace
+    seg = SEGMENTERS[name](frame, prompt, params, workspace=workspace, truth=truth,
                            exclude_ids=exclude_ids or set())
     seg_ms = 1000 * (time.perf_counter() - t0)
     seg_info = {"timings_ms": dict(seg.timings_ms), "gpu_peak_mb": dict(getattr(seg, "gpu_peak_mb", {}) or {})}

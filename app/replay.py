@@ -546,8 +546,10 @@ def rerun_perception(session: Path, overrides: list[str], out: Path | None,
     """Perceive every recorded frame that has perceived objects again with the record's config plus
     ``overrides``; per true object, Chamfer / F@2cm / F@5mm (as ``bench perception``) and per-stage
     times of the recorded and the new result. Writes ``OUT/rerun_perception.json``."""
-    from app.perceive import STAGES, perceive
+    from app.beside_bin import object_bounds, perceive_beside_bin
+    from app.perceive import STAGES, PerceptionResult, perceive
     from perception.frame import Frame
+    from robot.scene import build_static_scene
 
     t0 = time.perf_counter()
     rec = open_record(session)
@@ -565,6 +567,7 @@ def rerun_perception(session: Path, overrides: list[str], out: Path | None,
         if p is not None:
             by_frame.setdefault(str(p.get("frame", "000")), []).append(oid)
     rows = []
+    perceived_bounds: dict[str, list] = {}  # frame id -> bounds of what was perceived again in it
     for fid in sorted(by_frame):
         f = rec.reader.frame(fid)
         objs = [o for o in rec.truth["objects"] if fid in o["poses"]]
@@ -579,7 +582,13 @@ def rerun_perception(session: Path, overrides: list[str], out: Path | None,
         frame = Frame(f["rgb"], f["depth"], f["K"], f["T_world_camera"], frame_id=fid)
         seeds = [p.get("seed") for _, p, _ in recorded if isinstance(p.get("seed"), int)]
         t = time.perf_counter()
-        result = perceive(frame, new_config, prompt, seed=seeds[0] if seeds else seed)
+        if f["camera"] == "bin":  # the runner perceived only the table beside the bin in it
+            result, _ = perceive_beside_bin(frame, new_config, build_static_scene(new_config.world), prompt=prompt,
+                                            seed=seeds[0] if seeds else seed, avoid=perceived_bounds.get(fid.split("_")[0], []))
+            result = result or PerceptionResult([], "beside the bin: nothing stands there", 0.0)
+        else:
+            result = perceive(frame, new_config, prompt, seed=seeds[0] if seeds else seed)
+        perceived_bounds[fid] = [b for b in map(object_bounds, result.objects) if b is not None]
         wall_ms = 1000 * (time.perf_counter() - t)
         new = [(k, p, p.registered.mesh if p.registered is not None else None) for k, p in enumerate(result.objects)]
         m_rec = _match([_mesh_centre(m) for _, _, m in recorded], tc)

@@ -7,7 +7,8 @@ an export is asked for. What is logged (world frame z up, metres):
 - ``world/camera``: per recorded frame (timeline ``frame``) the camera pose ``T_world_camera`` and
   its pinhole ``K`` (OpenCV axes, RDF), the RGB image, the depth image (metres) and the objects'
   masks as one segmentation image (class id = the object's number + 1, labelled with its id);
-  ``world/bin_camera``: the same for the camera over the bin's frames (``003_bin`` at frame 3), no masks;
+  ``world/bin_camera``: the same for the camera over the bin's frames (``003_bin`` at frame 3), masks
+  only of the objects it perceived beside the bin;
 - ``world/objects/<id>/mesh``: each registered mesh (``mesh_world.obj``) from its perception frame
   on, cleared when a later frame is perceived again; ``world/truth/<name>``: the true surfaces at
   each frame's true pose;
@@ -46,6 +47,11 @@ def _rerun():
     except ImportError:
         raise ExportError(f"--rerun needs rerun-sdk, an optional extra: {INSTALL_HINT}") from None
     return rr
+
+
+def _frame_time(fid: str) -> int:
+    """The ``frame`` timeline's value of a frame id: a bin camera's frame "003_bin" goes with frame 3."""
+    return int(str(fid).split("_")[0])
 
 
 def gripper_outline(T_world_tcp: np.ndarray, width: float, tip_z: float, palm_z: float) -> list[np.ndarray]:
@@ -105,14 +111,15 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
         perception = {oid: reader.object_json(oid, "perception.json") for oid in oids}
         frame_of = {oid: str(p.get("frame", "000")) for oid, p in perception.items() if p is not None}
         class_id = {oid: k + 1 for k, oid in enumerate(oids)}
-        log("world/camera/masks", rr.AnnotationContext([rr.AnnotationInfo(id=class_id[o], label=o) for o in oids]),
-            static=True)
-        perceived_frames = sorted(set(frame_of.values()))
+        for cam in ("world/camera", "world/bin_camera"):
+            log(f"{cam}/masks", rr.AnnotationContext([rr.AnnotationInfo(id=class_id[o], label=o) for o in oids]),
+                static=True)
+        perceived_frames = sorted({_frame_time(f) for f in frame_of.values()})
 
         fids = reader.frame_ids()
         for fid in fids:
             f = reader.frame(fid)
-            t = int(fid.split("_")[0])  # a bin camera's frame "003_bin" goes with frame 003
+            t = _frame_time(fid)
             T = f["T_world_camera"]
             h, w = f["depth"].shape
             cam = "world/camera" if f["camera"] == "main" else f"world/{f['camera']}_camera"
@@ -120,13 +127,15 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
                 rr.Pinhole(image_from_camera=f["K"], resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF), frame=t)
             log(f"{cam}/rgb", rr.Image(f["rgb"]), frame=t)
             log(f"{cam}/depth", rr.DepthImage(f["depth"], meter=1.0), frame=t)
-            if f["camera"] != "main":  # another camera (over the bin): its images only, no masks
-                continue
             seg = np.zeros((h, w), np.uint16)
             for oid in (o for o in oids if frame_of.get(o) == fid):
                 m = reader.mask(oid)
                 if m is not None and m.shape == seg.shape:
                     seg[m] = class_id[oid]
+            if f["camera"] != "main":  # the camera over the bin: masks of what it perceived beside the bin
+                if seg.any():
+                    log(f"{cam}/masks", rr.SegmentationImage(seg), frame=t)
+                continue
             log("world/camera/masks", rr.SegmentationImage(seg), frame=t)
             for o in rec.truth["objects"]:
                 if fid in o["poses"]:
@@ -138,16 +147,16 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
         for oid in oids:
             if oid not in frame_of:
                 continue
-            t = int(frame_of[oid])
+            t = _frame_time(frame_of[oid])
             mesh_path = rec.root / "objects" / oid / "mesh_world.obj"
             if mesh_path.is_file():
                 mesh = trimesh.load(mesh_path, force="mesh", process=False)
                 if len(mesh.faces):
                     log(f"world/objects/{oid}/mesh", rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
                                                                vertex_normals=mesh.vertex_normals), frame=t)
-            later = [g for g in perceived_frames if int(g) > t]
+            later = [g for g in perceived_frames if g > t]
             if later:
-                log(f"world/objects/{oid}", rr.Clear(recursive=True), frame=int(later[0]))
+                log(f"world/objects/{oid}", rr.Clear(recursive=True), frame=later[0])
 
         # ---- grasps and trajectories
         spec = load_robot_spec(config.robot.name)
@@ -164,14 +173,14 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
             T = dict_to_matrix(g["pose"])
             strips = gripper_outline(T, float(g.get("width", gripper.max_opening)), gripper.tip_z, gripper.palm_z)
             seq = next((a.sequence for a in rec.attempts if a.object_id == oid), None)
-            times = {"frame": int(frame_of.get(oid, "0"))}
+            times = {"frame": _frame_time(frame_of.get(oid, "0"))}
             if seq is not None:
                 times["attempt"] = seq
             log(f"world/objects/{oid}/grasp", rr.LineStrips3D(strips, colors=[GRASP_RGB] * len(strips), radii=0.002),
                 rr.Arrows3D(origins=[T[:3, 3] - 0.08 * T[:3, 2]], vectors=[0.06 * T[:3, 2]], colors=[GRASP_RGB]),
                 **times)
         for a in rec.attempts:
-            times = {"frame": int(frame_of.get(a.object_id, "0")), "attempt": a.sequence}
+            times = {"frame": _frame_time(frame_of.get(a.object_id, "0")), "attempt": a.sequence}
             for k, step in enumerate(a.steps):
                 if step.trajectory is None:
                     continue

@@ -1,0 +1,134 @@
+"""The table beside the bin, as the camera over the bin shows it: where objects that fell out of
+the bin (or off the hand over its wall) come to lie, outside the workspace the main camera
+perceives.
+
+:func:`beside_bin_frame` keeps the depth of the pixels that show the table within
+``camera.bin_camera.beside`` of the bin's outer walls: outside those walls (grown by
+``WALL_GAP``: a wall's flying pixels are not an object), outside the main camera's workspace box
+(:func:`app.perceive.workspace_bounds`: what lies there is perceived from the main camera) and
+up to ``TOP`` over the table (the arm at home stands higher); every other pixel reads no depth.
+:func:`perceive_beside_bin` perceives that frame as the main one is perceived
+(:func:`app.perceive.perceive`, its own workspace box) when something stands on that table, and
+leaves out what lies across the bin's wall (its part outside is no object on the table: points
+over the rim within ``ACROSS_REACH`` of the walls) or overlaps an object perceived from the main
+camera (the same object, seen by both).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from app.perceive import PerceivedObject, PerceptionResult, perceive, workspace_bounds
+from perception.frame import Frame
+from perception.transforms import transform_points
+
+#: m over the table: the highest looked at (a standing chips can is 25 cm; the fingers at home are 29 cm up)
+TOP = 0.26
+#: m, the bin's outer walls are grown by this before the table beside them is looked at
+WALL_GAP = 0.015
+#: m beyond the outer walls (and less over the rim): an object with points there lies across the wall
+ACROSS_REACH = 0.03
+#: an object's points more than this under the rim are no sign of it lying across the wall
+ACROSS_BELOW_RIM = 0.03
+#: m over the table, and pixels: nothing is perceived unless this many pixels stand this high (a
+#: tennis ball lying there shows ~1500; flying pixels at the walls and the hand at home ~250)
+STANDING_HEIGHT, STANDING_PIXELS = 0.02, 600
+
+
+def _outer_half(config) -> np.ndarray:
+    b = config.world.bin
+    return np.asarray(b.inner_extents[:2], float) / 2 + b.wall_thickness
+
+
+def beside_bin_bounds(config, scene) -> np.ndarray:
+    """(2, 3) world box of the table beside the bin that :func:`beside_bin_frame` keeps."""
+    reach = config.camera.bin_camera.beside
+    hx, hy = _outer_half(config) + reach
+    corners = transform_points(scene.T_world_bin, np.array([[sx * hx, sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)]))
+    h = scene.table_height
+    return np.array([[*corners[:, :2].min(0), h - 0.01], [*corners[:, :2].max(0), h + TOP]])
+
+
+def _bin_local(frame: Frame, scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points of the frame's valid pixels, those points in the bin's frame, and the pixels."""
+    pts, pix = frame.points_world()
+    return pts, transform_points(np.linalg.inv(scene.T_world_bin), pts), pix
+
+
+def beside_bin_frame(frame: Frame, config, scene) -> tuple[Frame, int]:
+    """The frame with depth only where it shows the table beside the bin (module notes), and how
+    many of those pixels stand ``STANDING_HEIGHT`` over the table."""
+    reach = config.camera.bin_camera.beside
+    half = _outer_half(config)
+    pts, local, pix = _bin_local(frame, scene)
+    h = scene.table_height
+    ws = workspace_bounds(config)
+    a = np.abs(local[:, :2])
+    keep = (np.all(a <= half + reach, axis=1) & ~np.all(a <= half + WALL_GAP, axis=1)
+            & (pts[:, 2] >= h - 0.01) & (pts[:, 2] <= h + TOP)
+            & ~np.all((pts[:, :2] >= ws[0, :2]) & (pts[:, :2] <= ws[1, :2]), axis=1))
+    depth = np.zeros_like(frame.depth)
+    v, u = pix[keep].T
+    depth[v, u] = frame.depth[v, u]
+    standing = int(np.count_nonzero(pts[keep, 2] > h + STANDING_HEIGHT))
+    return Frame(frame.rgb, depth, frame.K, frame.T_world_camera, frame_id=frame.frame_id), standing
+
+
+def across_wall(points: np.ndarray, config, scene) -> bool:
+    """Whether an object's observed points reach over the bin's wall: some lie within
+    ``ACROSS_REACH`` beyond its outer walls, above the rim less ``ACROSS_BELOW_RIM`` (an object lying
+    on the table against the wall stays under the rim there)."""
+    if points is None or not len(points):
+        return False
+    local = transform_points(np.linalg.inv(scene.T_world_bin), np.asarray(points, float))
+    near = np.all(np.abs(local[:, :2]) <= _outer_half(config) + ACROSS_REACH, axis=1)
+    rim = scene.bin_inner_extents[2]
+    return bool(np.any(near & (local[:, 2] >= rim - ACROSS_BELOW_RIM)))
+
+
+def object_bounds(p: PerceivedObject) -> np.ndarray | None:
+    """(2, 3) world bounds of a perceived object: its registered mesh's, else its observed points'."""
+    if p.registered is not None:
+        return np.asarray(p.registered.mesh.bounds, float)
+    if p.points is not None and len(p.points):
+        return np.array([np.min(p.points, axis=0), np.max(p.points, axis=0)], float)
+    return None
+
+
+def _overlaps(bounds: np.ndarray, others: list[np.ndarray], grow: float = 0.01) -> bool:
+    return any(np.all(np.minimum(bounds[1, :2], o[1, :2]) + grow > np.maximum(bounds[0, :2], o[0, :2]))
+               for o in others)
+
+
+def perceive_beside_bin(frame: Frame, config, scene, *, prompt: str = "", seed: int = 0,
+                        avoid: list[np.ndarray] = (), **kwargs) -> tuple[PerceptionResult | None, list[str]]:
+    """Perceive the objects on the table beside the bin in a frame of the camera over the bin
+    (module notes). ``avoid``: (2, 3) world bounds of objects perceived from the main camera; an
+    object overlapping one of them (horizontally, within 1 cm) is left out. ``kwargs`` go to
+    :func:`app.perceive.perceive`. Returns the result (None when nothing stands there: not
+    perceived) and a note per object left out."""
+    if config.camera.bin_camera.beside <= 0:
+        return None, []
+    masked, standing = beside_bin_frame(frame, config, scene)
+    if standing < STANDING_PIXELS:
+        return None, []
+    result = perceive(masked, config, prompt, seed=seed, workspace=beside_bin_bounds(config, scene), **kwargs)
+    notes, passed = [], set()
+    for i, p in enumerate(result.objects):
+        bounds = object_bounds(p)
+        if across_wall(p.points, config, scene):
+            notes.append(f"{p.detection.label}: across the bin's wall")
+        elif bounds is not None and _overlaps(bounds, list(avoid)):
+            notes.append(f"{p.detection.label}: seen by the main camera too")
+        else:
+            passed.add(i)
+    # a fragment (pointing at its host, never itself a fragment, by index) goes with its host
+    keep = [i for i in sorted(passed) if result.objects[i].fragment_of in passed | {None}]
+    index = {old: new for new, old in enumerate(keep)}
+    objects: list[PerceivedObject] = []
+    for i in keep:
+        p = result.objects[i]
+        if p.fragment_of is not None:
+            p.fragment_of = index[p.fragment_of]
+        objects.append(p)
+    message = f"beside the bin: {result.message}" + (f"; left out: {', '.join(notes)}" if notes else "")
+    return PerceptionResult(objects, message, result.segmentation_ms), notes

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from app.beside_bin import across_wall, beside_bin_bounds, beside_bin_frame, perceive_beside_bin
+from app.config import Config
+from perception.transforms import pose_to_matrix, transform_points
+from robot.objects import builtin_object_set
+from robot.world import World
+
+
+@pytest.fixture(scope="module")
+def shapes(tmp_path_factory):
+    return {m.name: m for m in builtin_object_set(tmp_path_factory.mktemp("assets"))}
+
+
+def _bin_point(world, x, y, z):
+    """World point at (x, y, z) in the bin's frame (z from its inner floor)."""
+    return transform_points(world.scene.T_world_bin, np.array([[x, y, z]]))[0]
+
+
+def test_an_object_fallen_beside_the_bin_is_perceived_there_and_one_inside_is_not(shapes, rng):
+    """Beside the bin's -x wall on the table: perceived where it lies, from the camera over the
+    bin; one in the bin, the bin's walls, the arm at home and the table are not objects there."""
+    config = Config()
+    with World(config) as world:
+        half = world.scene.bin_inner_extents[:2] / 2
+        h = world.scene.table_height
+        outside = world.add_object(shapes["soup_can"], pose_to_matrix(
+            _bin_point(world, -half[0] - 0.01 - 0.08, 0.0, 0.01), [0, 0, 0, 1]))
+        world.add_object(shapes["cracker_box"], pose_to_matrix(_bin_point(world, 0.05, 0.0, 0.01), [0, 0, 0, 1]))
+        world.settle(1.5, 0.005)
+        frame, _ = world.capture_bin(rng, "000_bin")
+        result, notes = perceive_beside_bin(frame, config, world.scene, seed=0)
+        assert result is not None and notes == []
+        assert [p.ok for p in result.objects] == [True]
+        centre = result.objects[0].registered.mesh.bounds.mean(0)
+        truth = world.object_pose(outside.name)[:3, 3]
+        assert np.linalg.norm(centre[:2] - truth[:2]) < 0.03
+        assert result.objects[0].detection.attributes.get("colour") is not None
+        # kept pixels: on the table beside the bin, none inside its walls or over the table's edge
+        masked, standing = beside_bin_frame(frame, config, world.scene)
+        pts, _ = masked.points_world()
+        local = transform_points(np.linalg.inv(world.scene.T_world_bin), pts)
+        assert not np.any(np.all(np.abs(local[:, :2]) <= half + 0.01, axis=1))
+        box = beside_bin_bounds(config, world.scene)
+        assert np.all(pts >= box[0] - 1e-6) and np.all(pts <= box[1] + 1e-6) and box[1, 2] - h < 0.3
+        assert standing > 600
+        # the same object seen by the main camera too is left out, with a note
+        again, notes = perceive_beside_bin(frame, config, world.scene, seed=0,
+                                           avoid=[result.objects[0].registered.mesh.bounds])
+        assert again.objects == [] and notes == [f"{result.objects[0].detection.label}: seen by the main camera too"]
+
+
+def test_nothing_beside_the_bin_perceives_nothing(rng):
+    config = Config()
+    with World(config) as world:
+        frame, _ = world.capture_bin(rng, "000_bin")
+        assert perceive_beside_bin(frame, config, world.scene) == (None, [])
+        assert beside_bin_frame(frame, config, world.scene)[1] < 600  # flying pixels at the walls and the hand
+    off = Config().replace({"camera.bin_camera.beside": 0.0})
+    assert perceive_beside_bin(frame, off, world.scene) == (None, [])
+
+
+def test_points_over_the_wall_are_across_it_and_points_beside_it_are_not():
+    config = Config()
+    with World(config) as world:
+        sc = world.scene
+        half = sc.bin_inner_extents[:2] / 2 + config.world.bin.wall_thickness
+        rim = sc.bin_inner_extents[2]
+        over = _bin_point(world, -half[0] - 0.01, 0.0, rim + 0.01)  # a handle over the -x wall's top
+        low = _bin_point(world, -half[0] - 0.01, 0.0, rim - 0.06)  # a can's side against the wall
+        far = _bin_point(world, -half[0] - 0.06, 0.0, rim + 0.05)  # a bottle standing 5 cm away
+        assert across_wall(np.array([over, low]), config, sc)
+        assert not across_wall(np.array([low, far]), config, sc)
+        assert not across_wall(np.zeros((0, 3)), config, sc) and not across_wall(None, config, sc)
