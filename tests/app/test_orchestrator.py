@@ -189,9 +189,10 @@ def test_an_object_that_fails_before_moving_is_tried_again_once_the_scene_change
     assert not rec.object_json(tried[0], "outcome.json")["placed"]
 
 
-def _bounce_out(monkeypatch) -> list:
+def _bounce_out(monkeypatch, spots=([0.33, -0.15], [0.50, 0.08])) -> list:
     """The first placement ends with the object back on the table (moved there, as when it bounces
-    out of the bin), away from where it stood; returns the list the moved object's name goes in."""
+    out of the bin), at the one of ``spots`` (world x, y) furthest from where it stood; returns the
+    list the moved object's name goes in."""
     import app.orchestrator as orchestrator
     real, moved = orchestrator.attempt, []
 
@@ -202,7 +203,7 @@ def _bounce_out(monkeypatch) -> list:
             body = world.objects[name].body
             pos, orn = world.client.getBasePositionAndOrientation(body)
             start = np.asarray(world.objects[name].poses["000"]["position"][:2])
-            spot = max(([0.33, -0.15], [0.50, 0.08]), key=lambda xy: np.linalg.norm(start - xy))  # away from it
+            spot = max(spots, key=lambda xy: np.linalg.norm(start - np.asarray(xy)))  # away from it
             world.client.resetBasePositionAndOrientation(body, [*spot, pos[2] - 0.05], orn)
             for _ in range(240):
                 world.client.stepSimulation()
@@ -250,6 +251,30 @@ def test_a_placement_the_camera_over_the_bin_does_not_show_is_revised(tmp_path, 
     bins = [f for f in rec.frame_ids() if f.endswith("_bin")]
     assert bins and all(rec.frame(f)["camera"] == "bin" for f in bins)
     assert rec.frame("000")["camera"] == "main" and f"{rec.frame_ids()[0]}_bin" in bins
+
+
+def test_an_object_fallen_beside_the_bin_is_perceived_there_by_the_camera_over_it_and_placed(tmp_path, monkeypatch):
+    """The first placement ends with the object on the table beside the bin's -x wall (made so),
+    outside the main camera's view: the camera over the bin does not show it in the bin (revised)
+    and shows it beside it, where it is perceived (in that camera's frame) and picked again."""
+    moved = _bounce_out(monkeypatch, spots=([-0.075, 0.40],))
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    assert moved and s["attempts"] == 2 and s["claimed_placed"] == 1 == s["truth_successes"], s["failures"]
+    assert s["disagreements"] == [] and len(s["objects_in_bin"]) == 1
+    first, second = (o for o in rec.object_ids() if rec.object_json(o, "outcome.json"))
+    assert "camera over the bin" in rec.object_json(first, "outcome.json")["reason"]
+    p = rec.object_json(second, "perception.json")
+    assert p["frame"].endswith("_bin") and rec.frame(p["frame"])["camera"] == "bin"
+    assert rec.object_json(second, "outcome.json")["placed"] and rec.mask(second).shape == (480, 640)
+    assert any(e["event"] == "beside_bin" and e["objects"] == 1 for e in rec.events())
+    from app.replay import rerun_perception  # perceives the bin's frame as the runner did: the same mesh
+    again = rerun_perception(out, [], tmp_path / "again")
+    row = next(r for r in again["objects"] if r["recorded"]["object_id"] == second)
+    assert row["frame"] == p["frame"] and row["rerun"]["ok"]
+    assert row["rerun"]["chamfer_mm"] == pytest.approx(row["recorded"]["chamfer_mm"], abs=1e-6)
 
 
 def _dropped_on_the_way(monkeypatch, *, bin_change_px: int) -> None:
