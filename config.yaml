@@ -394,7 +394,8 @@ run:
   place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
   place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)
   place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
-  place_observed: true            # heightmap: where the camera sees into the bin (the last frame), the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled)
+  follow_bin_view: true           # with the camera over the bin: the twin's bodies in the bin are lowered to what it sees under them before each attempt, and place_observed's height map is what it sees of the whole bin (false: what the main camera sees of it)
+  place_observed: true            # heightmap: where the last frame sees into the bin, the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled); the camera over the bin's frame with follow_bin_view, else the main camera's (about 60 % of the bin)
   place_top_weight: 1.0           # heightmap: m of cost per metre the placed object's top would stand above the rim (the pile later objects come down on)
   place_centre_limit: 0.04        # m, heightmap: a place whose object's centre would rest more than this above the rim is taken only where nothing else fits (out of the bin's volume)
   place_corner_weight: 0.1        # heightmap: m of rest height that one metre of footprint distance from the nearest walls (along x plus along y) costs

@@ -103,7 +103,7 @@ from grasping.validation import GraspValidator
 from perception.change import arrived, changed_region, colour_signature
 from perception.params import spec
 from perception.segmentation.prompt import select
-from perception.transforms import pose_dict
+from perception.transforms import pose_dict, transform_points
 from robot.bodies import BodyError, make_body, refined
 from robot.execution import ExecutionConfig
 from robot.objects import builtin_object_set, load_object_set
@@ -132,7 +132,8 @@ class RunConfig:
     place_clearance: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "the carried object's lowest point above the bin's rim at release"))
     place_wall_gap: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)"))
     place_planner: Literal["heightmap", "centre"] = field(default="heightmap", metadata=spec(doc="where a carried object goes in the bin: heightmap: deepest first, then into a corner, over the twin's height map of the bin (app.place); centre: the middle first, then the sides and corners, over the rim"))
-    place_observed: bool = field(default=True, metadata=spec(doc="heightmap: where the camera sees into the bin (the last frame), the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled)"))
+    follow_bin_view: bool = field(default=True, metadata=spec(doc="with the camera over the bin: the twin's bodies in the bin are lowered to what it sees under them before each attempt, and place_observed's height map is what it sees of the whole bin (false: what the main camera sees of it)"))
+    place_observed: bool = field(default=True, metadata=spec(doc="heightmap: where the last frame sees into the bin, the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled); the camera over the bin's frame with run.follow_bin_view, else the main camera's (about 60 % of the bin)"))
     place_top_weight: float = field(default=1.0, metadata=spec("", 0.0, 100.0, "heightmap: m of cost per metre the placed object's top would stand above the rim (the pile later objects come down on)"))
     place_centre_limit: float = field(default=0.04, metadata=spec("m", 0.0, 1.0, "heightmap: a place whose object's centre would rest more than this above the rim is taken only where nothing else fits (out of the bin's volume)"))
     place_corner_weight: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "heightmap: m of rest height one metre of footprint distance from the nearest walls (along x plus along y) costs"))
@@ -253,6 +254,10 @@ class _TruthJudge:
         return None
 
 
+#: m, a twin body in the bin standing this much higher than the camera over the bin sees there is lowered
+BIN_BODY_TOLERANCE = 0.01
+
+
 # --------------------------------------------------------------------------- the runner
 class Runner:
     """State of one run (see the module notes); :func:`run_session` drives it."""
@@ -263,6 +268,7 @@ class Runner:
         # the camera over the bin's noise draws apart: with it or without, the run is the same
         self.bin_rng = bin_rng if bin_rng is not None else np.random.default_rng(2)
         self.bin_frame = self.bin_render = None  # the last frame of the camera over the bin and its render (None: there is none)
+        self.bin_contents = None  # (N, 3) bin-frame points of what that frame shows in the bin (with run.follow_bin_view)
         self.prompt, self.progress = prompt, progress
         self.rc: RunConfig = config.run
         self.exec_cfg: ExecutionConfig = config.execution
@@ -321,8 +327,13 @@ class Runner:
         self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
         self.rec.event("camera", "frame", frame=fid, **({"bin_frame": bin_frame_id(fid)} if self.bin_frame is not None else {}))
         self.frame, self.render, self.fid = frame, render, fid
-        if self.rc.place_observed:  # what it sees of the bin, for the place planner's height map
-            self.twin.bin_view = bin_view(self.world.scene, frame.points_world()[0])
+        # what the camera over the bin sees in it (bin frame points), and what the place planner's
+        # height map takes: that, or what the main camera sees of the bin
+        self.bin_contents = (bin_view(self.world.scene, self.bin_frame.points_world()[0])
+                             if self.rc.follow_bin_view and self.bin_frame is not None else None)
+        if self.rc.place_observed:
+            self.twin.bin_view = (self.bin_contents if self.bin_contents is not None
+                                  else bin_view(self.world.scene, frame.points_world()[0]))
         return fid
 
     def perceive_all(self) -> None:
@@ -572,6 +583,31 @@ class Runner:
             self.in_bin.discard(oid)
             self.rec.event("twin", "removed", object=oid, reason="the arm stands where it was believed to lie")
 
+    def _lower_bin_bodies(self) -> None:
+        """With ``run.follow_bin_view`` and the camera over the bin: the twin's bodies in the bin
+        stand where they were let go, dropped straight down onto convex parts, higher than what
+        settled (a hammer predicted 20 cm up rests at 10); one whose top stands more than
+        ``BIN_BODY_TOLERANCE`` over what that camera last saw under it (the 90th percentile of the
+        heights inside its footprint, less 1 cm at each side) is lowered to that, never below the
+        bin's floor. What it sees there may be another object lying on it: a body is never raised."""
+        view = self.bin_contents
+        if view is None or not len(view) or not self.in_bin:
+            return
+        to_bin = np.linalg.inv(self.twin.scene.T_world_bin)
+        for oid in sorted(self.in_bin):
+            T = self.twin.body_pose(oid)
+            local = transform_points(to_bin @ T, np.asarray(self.twin.collision_mesh(oid).vertices))
+            lo, hi = local[:, :2].min(0) + 0.01, local[:, :2].max(0) - 0.01
+            under = view[np.all((view[:, :2] >= lo) & (view[:, :2] <= hi), axis=1), 2]
+            if len(under) < 20:
+                continue
+            drop = min(float(local[:, 2].max() - np.percentile(under, 90)), float(local[:, 2].min()))
+            if drop > BIN_BODY_TOLERANCE:
+                T = T.copy()
+                T[:3, 3] -= drop * self.twin.scene.T_world_bin[:3, 2]
+                self.twin.set_body_pose(oid, T)
+                self.rec.event("twin", "lowered", object=oid, by_m=drop, pose=pose_dict(T))
+
     def _can_refine(self, oid: str) -> bool:
         """Whether ``oid``'s twin body may be decomposed again, finer: not done already (a reused
         body may have been), and a finer decomposition exists (:func:`robot.bodies.refined`)."""
@@ -622,6 +658,7 @@ class Runner:
         short push then waits for them, :func:`app.pick.push_aside`)."""
         oid = track.object_id
         self._clear_bin_beliefs()
+        self._lower_bin_bodies()
         track.attempts += 1
         before = self.judge.in_bin()
         distances = self.judge.distances(track.xy)  # before anything moves

@@ -792,3 +792,50 @@ def test_a_flat_mesh_still_has_a_size():
     flat = trimesh.Trimesh(vertices=[[0, 0, 0], [0.1, 0, 0], [0, 0.05, 0], [0.1, 0.05, 0]],
                            faces=[[0, 1, 2], [1, 3, 2]], process=False)
     assert same_size(flat, flat, 0.1)
+
+
+def test_the_twins_bodies_in_the_bin_are_lowered_to_what_the_camera_over_it_sees():
+    """A bin body standing higher than the camera over the bin sees under it (it settled lower
+    than where it was let go and dropped straight down) goes down to that, never below the floor;
+    one under something seen higher is not raised; one with nothing seen under it stays."""
+    from types import SimpleNamespace
+
+    import trimesh
+
+    from app.config import Config
+    from app.orchestrator import RunConfig, Runner
+    from perception.transforms import transform_points
+    from robot.scene import build_static_scene
+    scene = build_static_scene(Config().world)
+    T_bin = scene.T_world_bin
+    poses = {}
+
+    def at(name, x, y, z_centre):  # a 10 x 10 x 4 cm box centred at (x, y, z) in the bin frame
+        poses[name] = T_bin @ np.array([[1, 0, 0, x], [0, 1, 0, y], [0, 0, 1, z_centre], [0, 0, 0, 1.0]])
+
+    at("high", -0.1, 0.0, 0.15)  # believed 15 cm up, the camera sees its top at 5 cm
+    at("covered", 0.1, 0.0, 0.04)  # something lies on it at 10 cm
+    at("unseen", 0.0, 0.1, 0.2)
+    g = np.stack(np.meshgrid(np.linspace(-0.04, 0.04, 9), np.linspace(-0.04, 0.04, 9)), -1).reshape(-1, 2)
+    view = np.vstack([np.c_[g + [-0.1, 0.0], np.full(len(g), 0.05)], np.c_[g + [0.1, 0.0], np.full(len(g), 0.10)]])
+    events = []
+    r = object.__new__(Runner)
+    r.rc, r.bin_contents, r.in_bin = RunConfig(), view, set(poses)
+    r.rec = SimpleNamespace(event=lambda *a, **k: events.append((a, k)))
+    r.twin = SimpleNamespace(scene=scene, body_pose=lambda n: poses[n].copy(),
+                             collision_mesh=lambda n: trimesh.creation.box([0.1, 0.1, 0.04]),
+                             set_body_pose=lambda n, T: poses.__setitem__(n, T))
+    r._lower_bin_bodies()
+    z = {n: transform_points(np.linalg.inv(T_bin), T[None, :3, 3])[0, 2] for n, T in poses.items()}
+    assert z["high"] == pytest.approx(0.03, abs=1e-6)  # its top at what the camera sees
+    assert z["covered"] == pytest.approx(0.04) and z["unseen"] == pytest.approx(0.2)
+    assert [(a[1], k["object"]) for a, k in events] == [("lowered", "high")]
+    at("sunk", -0.1, 0.0, 0.06)  # the floor bounds it: a box seen lower than it can go
+    r.bin_contents = np.c_[g + [-0.1, 0.0], np.full(len(g), -0.05)]
+    r.in_bin = {"sunk"}
+    r._lower_bin_bodies()
+    assert transform_points(np.linalg.inv(T_bin), poses["sunk"][None, :3, 3])[0, 2] == pytest.approx(0.02)
+    at("high", -0.1, 0.0, 0.15)  # without that camera's view (run.follow_bin_view false: none is kept)
+    r.in_bin, r.bin_contents = {"high"}, None
+    r._lower_bin_bodies()
+    assert transform_points(np.linalg.inv(T_bin), poses["high"][None, :3, 3])[0, 2] == pytest.approx(0.15)
