@@ -275,7 +275,6 @@ class Runner:
         self.tracks: list[Track] = []
         self.perceived: dict[str, PerceivedObject] = {}
         self.colours: dict[str, np.ndarray] = {}  # object id -> its colours (perception.change.colour_signature)
-        self.seen_in: dict[str, str] = {}  # object id -> the frame it was perceived in (the main camera's, or the one over the bin)
         self.beside_bin: set[str] = set()  # object ids perceived beside the bin, by the camera over it
         self.bin_frame_home = False  # the arm stood at home when the last frame over the bin was taken
         self.n_objects = 0
@@ -382,7 +381,7 @@ class Runner:
             self.n_objects += 1
             ids.append(oid)
             self.perceived[oid] = p
-            self.seen_in[oid] = fid
+            self.perceived_in[oid] = (fid, seed)
             if i >= len(result.objects):
                 self.beside_bin.add(oid)
             self.colours[oid] = colour_signature(frames[fid].rgb[p.detection.mask])
@@ -413,8 +412,7 @@ class Runner:
         n_main = len(result.objects)  # fragment_of: an index among its own frame's objects
         for k, oid in enumerate(ids):
             p = self.perceived[oid]
-            fid = self.seen_in[oid]
-            self.perceived_in[oid] = (fid, seed)
+            fid = self.perceived_in[oid][0]
             track = tracks[oid]
             host = None if p.fragment_of is None else ids[p.fragment_of + (n_main if k >= n_main else 0)]
             record_perceived(self.rec, oid, fid, p, track=track,
@@ -424,7 +422,7 @@ class Runner:
             self.rec.event("perception", "object", object=oid, frame=fid, ok=p.ok, reason=p.reason,
                            label=p.detection.label, track=tracks[oid])
         self.reference = (self.frame, {oid: self.perceived[oid].detection.mask for oid in ids
-                                       if self.seen_in[oid] == self.fid})
+                                       if oid not in self.beside_bin})
 
     def _renew(self, track: Track) -> None:
         """Give the track's perception, attempted before in an earlier scene, a new object id for
@@ -436,7 +434,6 @@ class Runner:
         self.n_objects += 1
         p = self.perceived[new] = self.perceived[old]
         self.colours[new] = self.colours[old]
-        self.seen_in[new] = self.seen_in[old]
         if old in self.beside_bin:
             self.beside_bin.add(new)
         body, bounds = self.bodies.pop(old)
