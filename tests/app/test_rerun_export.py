@@ -82,3 +82,23 @@ def test_missing_rerun_is_one_sentence(session, tmp_path, monkeypatch):
     with pytest.raises(ExportError, match="rerun-sdk") as e:
         export(open_record(session), tmp_path / "s.rrd")
     assert INSTALL_HINT in str(e.value) and not (tmp_path / "s.rrd").exists()
+
+
+def test_an_object_perceived_beside_the_bin_is_logged_on_the_camera_over_it(tmp_path, monkeypatch):
+    """An object perceived in the camera over the bin's frame (beside the bin, "003_bin"): its mask
+    goes on that camera's images, its mesh and grasp on that frame's time."""
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from app.cli import main
+    from app.record import SessionReader
+    from test_orchestrator import _bounce_out
+    _bounce_out(monkeypatch, spots=([-0.075, 0.40],))
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    beside = [o for o in rec.object_ids() if str(rec.object_json(o, "perception.json")["frame"]).endswith("_bin")]
+    assert beside
+    export(open_record(out), tmp_path / "s.rrd")
+    entities = {ch.entity_path for ch in RrdReader(tmp_path / "s.rrd").stream()}
+    assert "/world/bin_camera/masks" in entities and f"/world/objects/{beside[0]}/mesh" in entities
