@@ -10,8 +10,9 @@ up to ``TOP`` over the table (the arm at home stands higher); every other pixel 
 :func:`perceive_beside_bin` perceives that frame as the main one is perceived
 (:func:`app.perceive.perceive`, its own workspace box) when something stands on that table, and
 leaves out what lies across the bin's wall (its part outside is no object on the table: points
-over the rim within ``ACROSS_REACH`` of the walls) or overlaps an object perceived from the main
-camera (the same object, seen by both).
+over the rim within ``ACROSS_REACH`` of the walls), what overlaps an object perceived from the main
+camera (the same object, seen by both) and what has no point there (the oracle backend's
+simulator masks cover whatever that camera sees, the bin's contents too).
 """
 from __future__ import annotations
 
@@ -115,7 +116,9 @@ def perceive_beside_bin(frame: Frame, config, scene, *, prompt: str = "", seed: 
     notes, passed = [], set()
     for i, p in enumerate(result.objects):
         bounds = object_bounds(p)
-        if across_wall(p.points, config, scene):
+        if not np.any(masked.depth[p.detection.mask] > 0):  # the oracle's masks reach into the bin, the depth does not
+            notes.append(f"{p.detection.label}: nothing of it beside the bin")
+        elif across_wall(p.points, config, scene):
             notes.append(f"{p.detection.label}: across the bin's wall")
         elif bounds is not None and _overlaps(bounds, list(avoid)):
             notes.append(f"{p.detection.label}: seen by the main camera too")

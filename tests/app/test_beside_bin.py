@@ -51,6 +51,23 @@ def test_an_object_fallen_beside_the_bin_is_perceived_there_and_one_inside_is_no
         assert again.objects == [] and notes == [f"{result.objects[0].detection.label}: seen by the main camera too"]
 
 
+def test_the_oracle_sees_only_what_lies_beside_the_bin(shapes, rng):
+    """The oracle segmentation (simulator masks of everything the camera over the bin sees) keeps
+    only the object on the table beside the bin, not the one in it."""
+    config = Config().replace({"segmentation.backend": "oracle"})
+    with World(config) as world:
+        half = world.scene.bin_inner_extents[:2] / 2
+        outside = world.add_object(shapes["soup_can"], pose_to_matrix(
+            _bin_point(world, -half[0] - 0.01 - 0.08, 0.0, 0.01), [0, 0, 0, 1]))
+        world.add_object(shapes["cracker_box"], pose_to_matrix(_bin_point(world, 0.05, 0.0, 0.01), [0, 0, 0, 1]))
+        world.settle(1.5, 0.005)
+        frame, render = world.capture_bin(rng, "000_bin")
+        result, notes = perceive_beside_bin(frame, config, world.scene, truth=render.body,
+                                            exclude_ids=set(world.static_ids.values()) | {world.arm.body})
+        assert [p.detection.attributes["body"] for p in result.objects] == [outside.body]
+        assert any("nothing of it beside the bin" in n for n in notes)
+
+
 def test_nothing_beside_the_bin_perceives_nothing(rng):
     config = Config()
     with World(config) as world:
