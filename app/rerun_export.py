@@ -154,9 +154,6 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
                 if len(mesh.faces):
                     log(f"world/objects/{oid}/mesh", rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
                                                                vertex_normals=mesh.vertex_normals), frame=t)
-            later = [g for g in perceived_frames if g > t]
-            if later:
-                log(f"world/objects/{oid}", rr.Clear(recursive=True), frame=later[0])
 
         # ---- grasps and trajectories
         spec = load_robot_spec(config.robot.name)
@@ -188,6 +185,13 @@ def export(rec, path: Path, progress: Callable[[str], None] = lambda m: None) ->
                 log(f"world/objects/{a.object_id}/trajectory/{k:02d}_{step.name}",
                     rr.LineStrips3D([pts], colors=[CARRY_RGB if step.carrying else FREE_RGB], radii=0.003,
                                     labels=[step.name]), **times)
+        # each object's entities are cleared when a later frame is perceived again (one flat clear
+        # per entity: rerun-sdk deprecates recursive ones)
+        for oid in oids:
+            later = [g for g in perceived_frames if oid in frame_of and g > _frame_time(frame_of[oid])]
+            if later:
+                for entity in sorted(e for e in entities if e.startswith(f"world/objects/{oid}/")):
+                    log(entity, rr.Clear(recursive=False), frame=later[0])
         progress(f"rerun: {len(oids)} objects, {len(rec.attempts)} attempts")
         stream.flush()
         stream.disconnect()

@@ -100,5 +100,11 @@ def test_an_object_perceived_beside_the_bin_is_logged_on_the_camera_over_it(tmp_
     beside = [o for o in rec.object_ids() if str(rec.object_json(o, "perception.json")["frame"]).endswith("_bin")]
     assert beside
     export(open_record(out), tmp_path / "s.rrd")
-    entities = {ch.entity_path for ch in RrdReader(tmp_path / "s.rrd").stream()}
+    chunks = list(RrdReader(tmp_path / "s.rrd").stream())
+    entities = {ch.entity_path for ch in chunks}
     assert "/world/bin_camera/masks" in entities and f"/world/objects/{beside[0]}/mesh" in entities
+    # the first perception's entities are cleared once the object is perceived again (flat clears)
+    cleared = {ch.entity_path for ch in chunks if "Clear:is_recursive" in str(ch)}
+    first = rec.object_ids()[0]
+    assert {f"/world/objects/{first}/mesh", f"/world/objects/{first}/grasp"} <= cleared
+    assert not any(e.startswith(f"/world/objects/{beside[-1]}/") for e in cleared)
