@@ -324,7 +324,7 @@ class Runner:
             b = self.bin_frame
             self.rec.write_frame(bfid, b.rgb, b.depth, b.K, b.T_world_camera, camera="bin")
         self.rec.write_truth(self.world.truth(relative_to=self.rec.root))
-        self.rec.event("camera", "frame", frame=fid, **({"bin_frame": bin_frame_id(fid)} if self.bin_frame is not None else {}))
+        self.rec.event("camera", "frame", frame=fid, **({"bin_frame": self.bin_frame.frame_id} if self.bin_frame is not None else {}))
         self.frame, self.render, self.fid = frame, render, fid
         # what the camera over the bin sees in it (bin frame points), and what the place planner's
         # height map takes: that, or what the main camera sees of the bin
@@ -345,9 +345,8 @@ class Runner:
         self.perceived_scene = self.sequence
         t0 = time.perf_counter()
         seed = int(self.rng.integers(2**31))
-        result = perceive(self.frame, self.config, "", seed=seed,
-                          truth=self.render.body,
-                          exclude_ids=set(self.world.static_ids.values()) | {self.world.arm.body})
+        result = perceive(self.frame, self.config, "", seed=seed, truth=self.render.body,
+                          exclude_ids=self._not_objects())
         # and the table beside the bin, where objects fallen out of it lie, from the camera over it
         seen = [(p, self.fid) for p in result.objects]
         beside = self._perceive_beside_bin(seed, result.objects)
@@ -410,11 +409,11 @@ class Runner:
         self.compute_s += (perception_ms + body_ms) / 1000
         tracks = self._match(ids, targets)
         n_main = len(result.objects)  # fragment_of: an index among its own frame's objects
-        for k, oid in enumerate(ids):
+        for oid in ids:
             p = self.perceived[oid]
             fid = self.perceived_in[oid][0]
             track = tracks[oid]
-            host = None if p.fragment_of is None else ids[p.fragment_of + (n_main if k >= n_main else 0)]
+            host = None if p.fragment_of is None else ids[p.fragment_of + (n_main if oid in self.beside_bin else 0)]
             record_perceived(self.rec, oid, fid, p, track=track,
                              target=track is not None and self.tracks[track].target,
                              body_from=self.body_from.get(oid), seed=seed,
@@ -452,6 +451,11 @@ class Runner:
         self.rec.event("perception", "object", object=new, frame=fid, ok=p.ok, reason=p.reason,
                        label=p.detection.label, track=track.id, renewed_from=old)
 
+    def _not_objects(self) -> set[int]:
+        """The world's bodies that are no objects (table, bin, robot): what the oracle
+        segmentation, a debugging backend reading the simulator's masks, leaves out."""
+        return set(self.world.static_ids.values()) | {self.world.arm.body}
+
     def _perceive_beside_bin(self, seed: int, main: list[PerceivedObject]):
         """The objects on the table beside the bin in the last frame of the camera over it
         (:func:`app.beside_bin.perceive_beside_bin`; those the main camera perceived too left
@@ -461,8 +465,7 @@ class Runner:
             return None
         avoid = [b for b in map(object_bounds, main) if b is not None]
         result, notes = perceive_beside_bin(self.bin_frame, self.config, self.twin.scene, seed=seed, avoid=avoid,
-                                            truth=self.bin_render.body,
-                                            exclude_ids=set(self.world.static_ids.values()) | {self.world.arm.body})
+                                            truth=self.bin_render.body, exclude_ids=self._not_objects())
         if result is None:
             return None
         self.rec.event("perception", "beside_bin", frame=self.bin_frame.frame_id, objects=len(result.objects),

@@ -68,6 +68,12 @@ def bin_frame_id(main: str) -> str:
     return f"{main}_bin"
 
 
+def main_frame_id(frame_id: str) -> str:
+    """Return the id of the main camera's frame that ``frame_id`` was taken with: ``"003"`` for
+    ``"003_bin"`` (:func:`bin_frame_id`), itself for a main frame."""
+    return str(frame_id).removesuffix("_bin")
+
+
 def object_id(i: int) -> str:
     """Return the id of object ``i``: ``"obj_000"``, ``"obj_001"``, ..."""
     return f"obj_{int(i):03d}"

@@ -33,7 +33,7 @@ import pybullet
 from scipy.spatial.transform import Rotation
 
 from app.config import Config, ConfigError, apply_overrides
-from app.record import WORLD_STATE, RecordError, SessionReader, write_json_atomic
+from app.record import WORLD_STATE, RecordError, SessionReader, main_frame_id, write_json_atomic
 from app.sandbox import execution_config
 from perception.transforms import dict_to_matrix
 from robot.objects import ObjectModel
@@ -568,6 +568,7 @@ def rerun_perception(session: Path, overrides: list[str], out: Path | None,
             by_frame.setdefault(str(p.get("frame", "000")), []).append(oid)
     rows = []
     perceived_bounds: dict[str, list] = {}  # frame id -> bounds of what was perceived again in it
+    scene = build_static_scene(new_config.world)  # where the bin is, for frames of the camera over it
     for fid in sorted(by_frame):
         f = rec.reader.frame(fid)
         objs = [o for o in rec.truth["objects"] if fid in o["poses"]]
@@ -583,8 +584,8 @@ def rerun_perception(session: Path, overrides: list[str], out: Path | None,
         seeds = [p.get("seed") for _, p, _ in recorded if isinstance(p.get("seed"), int)]
         t = time.perf_counter()
         if f["camera"] == "bin":  # the runner perceived only the table beside the bin in it
-            result, _ = perceive_beside_bin(frame, new_config, build_static_scene(new_config.world), prompt=prompt,
-                                            seed=seeds[0] if seeds else seed, avoid=perceived_bounds.get(fid.split("_")[0], []))
+            result, _ = perceive_beside_bin(frame, new_config, scene, prompt=prompt, seed=seeds[0] if seeds else seed,
+                                            avoid=perceived_bounds.get(main_frame_id(fid), []))
             result = result or PerceptionResult([], "beside the bin: nothing stands there", 0.0)
         else:
             result = perceive(frame, new_config, prompt, seed=seeds[0] if seeds else seed)

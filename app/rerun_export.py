@@ -27,6 +27,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from app.record import main_frame_id
 from app.replay import true_mesh
 from perception.transforms import dict_to_matrix, transform_points
 
@@ -51,7 +52,7 @@ def _rerun():
 
 def _frame_time(fid: str) -> int:
     """The ``frame`` timeline's value of a frame id: a bin camera's frame "003_bin" goes with frame 3."""
-    return int(str(fid).split("_")[0])
+    return int(main_frame_id(fid))
 
 
 def gripper_outline(T_world_tcp: np.ndarray, width: float, tip_z: float, palm_z: float) -> list[np.ndarray]:

@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from app.record import (FORMAT, RecordError, SessionReader, SessionWriter, bin_frame_id, frame_id,
+from app.record import (FORMAT, RecordError, SessionReader, SessionWriter, bin_frame_id, frame_id, main_frame_id,
                         object_id, write_json_atomic)
 
 CAMERA = {"width": 8, "height": 6, "K": np.array([[10.0, 0, 4], [0, 10.0, 3], [0, 0, 1]]),
@@ -298,6 +298,7 @@ def test_a_frame_of_another_camera_is_named_in_its_camera_json(tmp_path):
     w.finish("complete")
     r = SessionReader(root)
     assert r.frame_ids() == ["000", "000_bin"]
+    assert main_frame_id("000_bin") == "000" == main_frame_id("000")
     assert r.frame("000")["camera"] == "main" and r.frame("000_bin")["camera"] == "bin"
     cam = root / "frames" / "000_bin" / "camera.json"
     assert json.loads(cam.read_text())["camera"] == "bin"
