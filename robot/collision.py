@@ -74,6 +74,7 @@ MAX_SPHERES = 8  # per link or body
 LIMIT_TOL = 1e-9  # rad or m, slack on the joint limits in is_valid
 ONE_JOINT_STEP = float(np.deg2rad(0.5))  # rad, sweep step of pairs moved by one joint
 MERGED_CACHE_SIZE = 8  # merged anchor-group meshes kept (per drive value)
+GROWN_CACHE_SIZE = 256  # mesh bodies' BVHs kept (per mesh content and margin)
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,30 @@ def bvh_model(vertices: np.ndarray, faces: np.ndarray) -> fcl.BVHModel:
     m.addSubModel(v, f)
     m.endModel()
     return m
+
+
+_GROWN: OrderedDict = OrderedDict()
+
+
+def _grown_bvh(mesh: trimesh.Trimesh, margin: float, cached: bool = True) -> fcl.BVHModel:
+    """The BVH of ``mesh`` grown by ``margin`` (m) along its vertex normals, built once per mesh
+    content and margin: the twin's collision scenes are rebuilt for every planning query, from the
+    same few bodies (building them took a quarter of a grasp's validation). Shared read-only by
+    the scenes that hold it."""
+    key = (hash(mesh.vertices), hash(mesh.faces), len(mesh.vertices), len(mesh.faces), float(margin))
+    geom = _GROWN.get(key) if cached else None
+    if geom is None:
+        v = mesh.vertices
+        if margin > 0:
+            v = v + margin * mesh.vertex_normals
+        geom = bvh_model(v, mesh.faces)
+        if cached:
+            _GROWN[key] = geom
+            while len(_GROWN) > GROWN_CACHE_SIZE:
+                _GROWN.popitem(last=False)
+    else:
+        _GROWN.move_to_end(key)
+    return geom
 
 
 def bounding_spheres(vertices: np.ndarray, faces: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -244,10 +269,9 @@ class CollisionScene:
         mesh = _as_mesh(mesh)
         if len(mesh.faces) == 0:
             raise ValueError(f"mesh body {name!r} has no triangles")
-        v = mesh.vertices
-        if self.margin > 0:
-            v = v + self.margin * mesh.vertex_normals
-        geom = bvh_model(v, mesh.faces)
+        geom = _grown_bvh(mesh, self.margin)
+        if id(geom) in self._geom_name:  # another body of this scene has the same mesh: its own BVH
+            geom = _grown_bvh(mesh, self.margin, cached=False)
         self._add(_Body(name, "mesh", fcl.CollisionObject(geom, _tf(T)), geom, T, mesh=mesh))
 
     def _add(self, body: _Body) -> None:

@@ -310,3 +310,28 @@ def test_panda_home_is_free_and_agrees_with_pybullet(cache, rng):
             agree += bool(mine) == bool(theirs)
             assert mine <= theirs
         assert agree / len(Q) >= 0.9
+
+
+def test_a_mesh_bodys_bvh_is_built_once_per_margin_and_never_shared_in_one_scene(xarm):
+    """The twin's scenes are rebuilt for every query from the same bodies: their BVHs are kept
+    (per mesh content and margin), and a scene holding the same mesh twice gets two."""
+    world, model = xarm
+    q = world.arm.spec.home
+    T_tcp = model.tcp_pose(q)
+    cube = trimesh.creation.box((0.12, 0.12, 0.12))
+    a, b, thin = CollisionScene(MARGIN), CollisionScene(MARGIN), CollisionScene(0.0)
+    a.add_mesh("cube", cube, T_tcp)
+    b.add_mesh("cube", trimesh.Trimesh(cube.vertices.copy(), cube.faces.copy()), T_tcp)  # same content
+    thin.add_mesh("cube", cube, T_tcp)
+    a.add_mesh("twin", cube, T_tcp)
+    assert a._bodies["cube"].geom is b._bodies["cube"].geom
+    assert thin._bodies["cube"].geom is not a._bodies["cube"].geom
+    assert a._bodies["twin"].geom is not a._bodies["cube"].geom
+    saved = model.scene
+    try:
+        for scene, names in ((a, {"cube", "twin"}), (b, {"cube"})):  # each hit named by its own body
+            model.scene = scene
+            assert not model.is_valid(q)
+            assert {n for pair in model.collisions(q) for n in pair} & {"cube", "twin"} == names
+    finally:
+        model.scene = saved
