@@ -35,8 +35,10 @@
    against the twin, steps executed in the world, the gripper observed).
 4. **observe**: a new frame after anything moved, and with it one of the camera over the bin (``camera.bin_camera``,
    ``frames/<fid>_bin/``): a claimed placement whose object that camera does not show arriving in
-   the bin (:meth:`Runner._bin_seen`: its colours, in parts lying mostly inside the walls, at least
-   ``run.bin_seen_fraction`` of its smallest face) is revised to no placement and everything is
+   the bin (:meth:`Runner._bin_seen`: its colours, in parts reaching inside the walls, at least
+   ``run.bin_seen_fraction`` of its smallest face, their middle inside the bin's volume, as the
+   world's truth counts it: within the walls, at most 5 cm over the rim,
+   :func:`perception.change.resting_centre`) is revised to no placement and everything is
    perceived again (:meth:`Runner._not_seen_in_bin`); a drop on the way that it shows in the bin,
    the object gone from the table, is revised to placed (without that camera, the change in the
    main camera's part of the bin is recorded with the outcome). After a claimed placement, when nothing else in
@@ -100,13 +102,14 @@ from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
 from grasping.validation import GraspValidator
-from perception.change import arrived, changed_region, colour_signature
+from perception.change import arrived, changed_region, colour_signature, resting_centre
 from perception.params import spec
 from perception.segmentation.prompt import select
 from perception.transforms import pose_dict, transform_points
 from robot.bodies import BodyError, make_body, refined
 from robot.execution import ExecutionConfig
 from robot.objects import builtin_object_set, load_object_set
+from robot.scene import INSIDE_ABOVE_RIM
 from robot.steps import steps_to_record
 from robot.twin import Twin
 from robot.world import World
@@ -150,7 +153,7 @@ class RunConfig:
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
-    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest face (the registered mesh's oriented box, seen from the camera) arrive there in its colours, in parts lying mostly inside the walls: a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
+    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest face (the registered mesh's oriented box, seen from the camera) arrive there in its colours, in parts reaching inside the walls, their middle inside the bin (within its walls, at most 5 cm over its rim): a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
@@ -815,9 +818,28 @@ class Runner:
         face_px = float(ext[0] * ext[1] * after.K[0, 0] * after.K[1, 1] / max(z, 0.1) ** 2)
         need = int(np.ceil(self.rc.bin_seen_fraction * face_px))
         sig = self.colours[oid]
-        return {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
-                "hues_deg": [int(360 * i / len(sig[:-1])) for i in np.flatnonzero(sig[:-1])], "grey": bool(sig[-1]),
-                "in_bin": got.pixels >= need}
+        seen = {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
+                "hues_deg": [int(360 * i / len(sig[:-1])) for i in np.flatnonzero(sig[:-1])], "grey": bool(sig[-1])}
+        centre = resting_centre(got, float(ext[0]))
+        inside = centre is not None and sc.inside_bin(transform_points(sc.T_world_bin, centre[None])[0])
+        if centre is not None:
+            seen["centre_m"] = np.round(centre, 4).tolist()
+        seen["in_bin"] = bool(got.pixels + got.across >= need and inside)
+        return seen
+
+    def _seen_out(self, seen: dict) -> str:
+        """Why the camera over the bin does not show an object in it (``seen`` from :meth:`_bin_seen`)."""
+        px = seen["pixels"] + seen["across_wall"]
+        if px < seen["needed"]:
+            return (f"the camera over the bin saw {px} px of its colours arrive in it, fewer than the "
+                    f"{seen['needed']} px of its smallest face")
+        x, y, z = seen["centre_m"]
+        half = self.world.scene.bin_inner_extents / 2
+        if abs(x) > half[0] or abs(y) > half[1]:
+            return (f"the camera over the bin sees its middle at ({x:.3f}, {y:.3f}) m from the bin's centre, "
+                    f"over its wall")
+        return (f"the camera over the bin sees its middle {z - 2 * half[2]:.3f} m over the rim, "
+                f"more than {INSIDE_ABOVE_RIM} m: on the pile, out of the bin's volume")
 
     def _to_bin(self, oid: str, res: AttemptResult) -> None:
         """A placed object's twin body stays in the bin, where the robot let it go lowered straight
@@ -871,9 +893,7 @@ class Runner:
         ``revised``, an event); it is perceived again where it lies (a new track where the main
         camera sees it)."""
         oid, seen = track.object_id, res.bin_seen
-        across = f", {seen['across_wall']} px across the wall" if seen["across_wall"] else ""
-        reason = (f"not in the bin: the camera over the bin saw {seen['pixels']} px of its colours arrive "
-                  f"in it, fewer than the {seen['needed']} px of its smallest face{across}")
+        reason = f"not in the bin: {self._seen_out(seen)}"
         self._revise(track, oid, placed=False, reason=reason, row_reason=reason, outcome_reason=reason)
         res.placed = False
         track.placed = False

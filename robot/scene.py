@@ -17,6 +17,8 @@ from scipy.spatial.transform import Rotation
 TABLE_THICKNESS = 0.04  # m
 TABLE_RGBA = (0.62, 0.52, 0.42, 1.0)
 BIN_RGBA = (0.25, 0.45, 0.30, 1.0)
+#: m, what lies up to this far above the bin's rim is in it (on the pile); higher, it is out of its volume
+INSIDE_ABOVE_RIM = 0.05
 
 
 @dataclass(frozen=True)
@@ -44,11 +46,11 @@ class StaticScene:
 
     def inside_bin(self, position) -> bool:
         """Whether a world point lies inside the bin's inner volume (from 5 cm below its floor,
-        where an object's origin may sit, to 5 cm above its rim)."""
+        where an object's origin may sit, to :data:`INSIDE_ABOVE_RIM` above its rim)."""
         local = np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float), 1.0]
         half = self.bin_inner_extents / 2
         return bool(abs(local[0]) <= half[0] and abs(local[1]) <= half[1]
-                    and -0.05 <= local[2] <= self.bin_inner_extents[2] + 0.05)
+                    and -0.05 <= local[2] <= self.bin_inner_extents[2] + INSIDE_ABOVE_RIM)
 
 
 def build_static_scene(world_config) -> StaticScene:

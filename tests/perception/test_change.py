@@ -1,7 +1,7 @@
 """Scene change between two depth frames: moved objects are found, noise and ignored masks are not."""
 import numpy as np
 
-from perception.change import arrived, changed_region, colour_match, colour_signature
+from perception.change import arrived, changed_region, colour_match, colour_signature, resting_centre
 from perception.transforms import look_at
 
 H, W = 120, 160
@@ -92,6 +92,9 @@ def test_an_object_of_its_colour_inside_the_walls_has_arrived():
     grey = painted([])
     got = arrived(before, after, grey, painted([block]), K, T, INNER, signature(RED))
     assert got.pixels >= 0.9 * 30 * 25 and got.across == 0
+    # where it lies: its top, in the middle of the bin
+    assert len(got.points) >= got.pixels and np.all(np.abs(got.points[:, :2].mean(0)) < 0.05)
+    assert np.allclose(np.percentile(got.points[:, 2], 95), 0.1, atol=0.01)
     # shaded (darker), it is the same colour; another colour's object is not the one asked about
     assert arrived(before, after, grey, painted([block], (100, 15, 15)), K, T, INNER, signature(RED)).pixels >= 600
     assert arrived(before, after, grey, painted([block], BLUE), K, T, INNER, signature(RED)).pixels == 0
@@ -117,9 +120,36 @@ def test_an_object_across_the_wall_or_beside_the_bin_has_not_arrived():
     before, grey = table_scene(rng, []), painted([])
     got = arrived(before, table_scene(rng, [across]), grey, painted([across]), K, T, INNER, signature(RED))
     assert got.pixels == 0 and got.across > 0
+    # its points reach over the wall: their middle lies outside it
+    assert got.points[:, 0].max() > 0.3 and got.points[:, 0].min() < 0.15 and got.points[:, 0].mean() > 0.2
     got = arrived(before, table_scene(rng, [beside]), grey, painted([beside]), K, T, INNER, signature(RED))
-    assert got.pixels == 0 and got.across == 0
+    assert got.pixels == 0 and got.across == 0 and len(got.points) == 0
     assert arrived(before, table_scene(rng, []), grey, grey, K, T, INNER, signature(RED)).changed == 0
+
+
+def test_the_resting_centre_lies_halfway_between_the_top_seen_and_what_it_came_to_lie_on():
+    rng = np.random.default_rng(7)
+    grey = painted([])
+    standing = (60, 45, 75, 60, 0.2)  # a tall box on the floor: its centre 0.1 m up
+    got = arrived(table_scene(rng, []), table_scene(rng, [standing]), grey, painted([standing]), K, T, INNER,
+                  signature(RED))
+    centre = resting_centre(got, thickness=0.05)
+    assert np.allclose(centre[2], 0.1, atol=0.01) and np.all(np.abs(centre[:2]) < 0.1)
+    # a 4 cm thin one come to lie on a 15 cm pile (blue, there before): its centre 17 cm up
+    pile, thin = (50, 40, 110, 80, 0.15), (60, 45, 90, 70, 0.19)
+    got = arrived(table_scene(rng, [pile]), table_scene(rng, [pile, thin]), painted([pile], BLUE),
+                  painted([thin]), K, T, INNER, signature(RED))
+    assert np.allclose(resting_centre(got, thickness=0.04)[2], 0.17, atol=0.01)
+    # nothing under it seen before: no lower than its thickness under its top
+    gone = type(got)(got.pixels, got.across, got.changed, got.points, np.full_like(got.under, np.nan))
+    assert np.allclose(resting_centre(gone, thickness=0.04)[2], 0.17, atol=0.01)
+    # across the wall: its middle is over it
+    across = (100, 45, 140, 70, 0.1)
+    got = arrived(table_scene(rng, []), table_scene(rng, [across]), grey, painted([across]), K, T, INNER,
+                  signature(RED))
+    assert resting_centre(got, thickness=0.05)[0] > 0.2
+    assert resting_centre(arrived(table_scene(rng, []), table_scene(rng, []), grey, grey, K, T, INNER,
+                                  signature(RED)), thickness=0.05) is None
 
 
 def test_a_colour_signature_keeps_an_objects_hues_whatever_the_shading_and_its_greys():
