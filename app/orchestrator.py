@@ -830,7 +830,7 @@ class Runner:
     def _seen_out(self, seen: dict) -> str:
         """Why the camera over the bin does not show an object in it (``seen`` from :meth:`_bin_seen`)."""
         px = seen["pixels"] + seen["across_wall"]
-        if px < seen["needed"]:
+        if px < seen["needed"] or "centre_m" not in seen:
             return (f"the camera over the bin saw {px} px of its colours arrive in it, fewer than the "
                     f"{seen['needed']} px of its smallest face")
         x, y, z = seen["centre_m"]
@@ -838,6 +838,8 @@ class Runner:
         if abs(x) > half[0] or abs(y) > half[1]:
             return (f"the camera over the bin sees its middle at ({x:.3f}, {y:.3f}) m from the bin's centre, "
                     f"over its wall")
+        if z < 0:
+            return f"the camera over the bin sees its middle {-z:.3f} m under the bin's floor"
         return (f"the camera over the bin sees its middle {z - 2 * half[2]:.3f} m over the rim, "
                 f"more than {INSIDE_ABOVE_RIM} m: on the pile, out of the bin's volume")
 

@@ -839,3 +839,54 @@ def test_the_twins_bodies_in_the_bin_are_lowered_to_what_the_camera_over_it_sees
     r.in_bin, r.bin_contents = {"high"}, None
     r._lower_bin_bodies()
     assert transform_points(np.linalg.inv(T_bin), poses["high"][None, :3, 3])[0, 2] == pytest.approx(0.15)
+
+
+def test_the_camera_over_the_bin_judges_an_arrival_by_where_its_middle_lies():
+    """A red box come to lie on the bin's floor is in it; the same box on a pile whose top stands
+    over the rim (its middle 6 cm over it) or lying across the far wall is not, and the reason
+    says so."""
+    from types import SimpleNamespace
+
+    from app.config import Config
+    from app.orchestrator import RunConfig, Runner
+    from perception.change import colour_signature
+    from perception.frame import Frame
+    from robot.scene import build_static_scene
+    scene = build_static_scene(Config().world)
+    floor = float(scene.T_world_bin[2, 3])
+    K = np.array([[615.0, 0, 320], [0, 615.0, 240], [0, 0, 1]])
+    T_cam = np.array([[1.0, 0, 0, 0.22], [0, -1, 0, 0.42], [0, 0, -1, 1.65], [0, 0, 0, 1]])
+    v, u = np.mgrid[0:480, 0:640] + 0.5
+
+    def frame(boxes):  # boxes: (x0, x1, y0, y1, top over the floor, rgb) in the bin frame (no yaw)
+        depth = np.full((480, 640), 1.65 - floor, np.float32)
+        rgb = np.full((480, 640, 3), (60, 100, 70), np.uint8)  # the bin's green
+        for x0, x1, y0, y1, top, colour in boxes:
+            d = 1.65 - floor - top
+            x, y = (u - 320) * d / 615, -(v - 240) * d / 615  # where that height meets each ray
+            on = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1) & (d < depth)
+            depth[on], rgb[on] = d, colour
+        return Frame(rgb=rgb, depth=depth, K=K, T_world_camera=T_cam)
+
+    RED, BLUE = (200, 30, 30), (30, 30, 200)
+    pile = (-0.1, 0.1, -0.1, 0.1, 0.16, BLUE)
+    r = object.__new__(Runner)
+    r.rc = RunConfig()
+    r.world = SimpleNamespace(scene=scene)
+    r.colours = {"obj": colour_signature(np.array([RED] * 10, np.uint8))}
+    r.perceived = {"obj": SimpleNamespace(registered=SimpleNamespace(mesh=trimesh.creation.box([0.1, 0.1, 0.04])))}
+
+    def seen(before, after):
+        r.bin_frame = frame(after)
+        return r._bin_seen("obj", frame(before))
+
+    on_floor = seen([], [(-0.05, 0.05, -0.05, 0.05, 0.04, RED)])
+    assert on_floor["in_bin"] and on_floor["centre_m"][2] == pytest.approx(0.02, abs=0.005)
+    on_pile = seen([pile], [pile, (-0.05, 0.05, -0.05, 0.05, 0.20, RED)])
+    assert not on_pile["in_bin"] and on_pile["centre_m"][2] == pytest.approx(0.18, abs=0.005)
+    assert "over the rim, more than 0.05 m: on the pile" in r._seen_out(on_pile)
+    across = seen([], [(0.16, 0.28, -0.05, 0.05, 0.13, RED)])  # the far wall at x = 0.2
+    assert not across["in_bin"] and across["pixels"] + across["across_wall"] >= across["needed"]
+    assert "over its wall" in r._seen_out(across)
+    nothing = seen([], [])
+    assert not nothing["in_bin"] and "fewer than" in r._seen_out(nothing)
