@@ -10,8 +10,10 @@ differ from frame to frame.
 :func:`arrived` asks a narrower question of a camera looking into a container (the bin): how much
 of a given object's colour came to lie in it, counting only the parts that lie mostly inside
 (an object across the wall, or one that knocked a neighbour of its colour about outside, is not
-in it). Colour is compared by hue (:func:`colour_signature`), which shading leaves as it is: the
-object's shaded side, seen from another camera, is darker, not another colour.
+in it), and where it lies: the points of every part reaching inside, and what the frame before
+saw under them, from which :func:`resting_centre` estimates its middle. Colour is compared by hue
+(:func:`colour_signature`), which shading leaves as it is: the object's shaded side, seen from
+another camera, is darker, not another colour.
 """
 from __future__ import annotations
 
