@@ -821,7 +821,7 @@ class Runner:
         seen = {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
                 "hues_deg": [int(360 * i / len(sig[:-1])) for i in np.flatnonzero(sig[:-1])], "grey": bool(sig[-1])}
         centre = resting_centre(got, float(ext[0]))
-        inside = centre is not None and sc.inside_bin(transform_points(sc.T_world_bin, centre[None])[0])
+        inside = centre is not None and sc.inside_bin_local(centre)
         if centre is not None:
             seen["centre_m"] = np.round(centre, 4).tolist()
         seen["in_bin"] = bool(got.pixels + got.across >= need and inside)
@@ -834,13 +834,14 @@ class Runner:
             return (f"the camera over the bin saw {px} px of its colours arrive in it, fewer than the "
                     f"{seen['needed']} px of its smallest face")
         x, y, z = seen["centre_m"]
-        half = self.world.scene.bin_inner_extents / 2
-        if abs(x) > half[0] or abs(y) > half[1]:
+        lo, hi = self.world.scene.bin_inner_box()
+        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
             return (f"the camera over the bin sees its middle at ({x:.3f}, {y:.3f}) m from the bin's centre, "
                     f"over its wall")
-        if z < 0:
+        if z < lo[2]:
             return f"the camera over the bin sees its middle {-z:.3f} m under the bin's floor"
-        return (f"the camera over the bin sees its middle {z - 2 * half[2]:.3f} m over the rim, "
+        rim = float(self.world.scene.bin_inner_extents[2])
+        return (f"the camera over the bin sees its middle {z - rim:.3f} m over the rim, "
                 f"more than {INSIDE_ABOVE_RIM} m: on the pile, out of the bin's volume")
 
     def _to_bin(self, oid: str, res: AttemptResult) -> None:

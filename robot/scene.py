@@ -19,6 +19,8 @@ TABLE_RGBA = (0.62, 0.52, 0.42, 1.0)
 BIN_RGBA = (0.25, 0.45, 0.30, 1.0)
 #: m, what lies up to this far above the bin's rim is in it (on the pile); higher, it is out of its volume
 INSIDE_ABOVE_RIM = 0.05
+#: m, an object's origin may sit this far below the bin's floor and be in it
+INSIDE_BELOW_FLOOR = 0.05
 
 
 @dataclass(frozen=True)
@@ -44,13 +46,23 @@ class StaticScene:
         """truth.json's "bin": {position, orientation_xyzw, inner_extents}."""
         return {**pose_dict(self.T_world_bin), "inner_extents": [float(v) for v in self.bin_inner_extents]}
 
-    def inside_bin(self, position) -> bool:
-        """Whether a world point lies inside the bin's inner volume (from 5 cm below its floor,
-        where an object's origin may sit, to :data:`INSIDE_ABOVE_RIM` above its rim)."""
-        local = np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float), 1.0]
+    def bin_inner_box(self) -> np.ndarray:
+        """(2, 3) the volume counted as inside the bin, in the bin frame: its inner walls, from
+        :data:`INSIDE_BELOW_FLOOR` below its floor (where an object's origin may sit) to
+        :data:`INSIDE_ABOVE_RIM` above its rim."""
         half = self.bin_inner_extents / 2
-        return bool(abs(local[0]) <= half[0] and abs(local[1]) <= half[1]
-                    and -0.05 <= local[2] <= self.bin_inner_extents[2] + INSIDE_ABOVE_RIM)
+        return np.array([[-half[0], -half[1], -INSIDE_BELOW_FLOOR],
+                         [half[0], half[1], self.bin_inner_extents[2] + INSIDE_ABOVE_RIM]])
+
+    def inside_bin_local(self, local) -> bool:
+        """Whether a point in the bin frame lies in :meth:`bin_inner_box`."""
+        lo, hi = self.bin_inner_box()
+        local = np.asarray(local, float)[:3]
+        return bool(np.all(lo <= local) and np.all(local <= hi))
+
+    def inside_bin(self, position) -> bool:
+        """Whether a world point lies inside the bin's inner volume (:meth:`bin_inner_box`)."""
+        return self.inside_bin_local(np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float), 1.0])
 
 
 def build_static_scene(world_config) -> StaticScene:

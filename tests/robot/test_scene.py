@@ -1,0 +1,18 @@
+"""The static scene: what counts as inside the bin, in the bin's frame and in the world."""
+import numpy as np
+
+from app.config import Config
+from robot.scene import INSIDE_ABOVE_RIM, INSIDE_BELOW_FLOOR, build_static_scene
+
+
+def test_inside_the_bin_runs_from_under_its_floor_to_over_its_rim_within_its_walls():
+    scene = build_static_scene(Config().world)
+    lo, hi = scene.bin_inner_box()
+    half, rim = scene.bin_inner_extents[:2] / 2, scene.bin_inner_extents[2]
+    assert np.allclose(lo, [-half[0], -half[1], -INSIDE_BELOW_FLOOR])
+    assert np.allclose(hi, [half[0], half[1], rim + INSIDE_ABOVE_RIM])
+    for local, inside in (([0, 0, 0.02], True), ([half[0] - 1e-3, 0, rim + INSIDE_ABOVE_RIM - 1e-3], True),
+                          ([half[0] + 1e-3, 0, 0.02], False), ([0, -half[1] - 1e-3, 0.02], False),
+                          ([0, 0, rim + INSIDE_ABOVE_RIM + 1e-3], False), ([0, 0, -INSIDE_BELOW_FLOOR - 1e-3], False)):
+        world = (scene.T_world_bin @ np.r_[local, 1.0])[:3]
+        assert scene.inside_bin_local(local) == inside and scene.inside_bin(world) == inside
