@@ -32,8 +32,10 @@ higher; the pick lowers it from there.
 A tall object (standing more than ``topple_above`` over the rim) is also offered **pushed over**:
 put down standing, let go, and pushed at its top by the trailing finger as the open hand moves
 along its closing axis, it tips over its bottom edge. Its points turned +90 deg over that edge are
-scored as above where they would lie, and the hand's way must clear the map; a lying chips can
-or cracker box leaves the bin's volume to the next objects that a standing one fills above the rim.
+scored as above where they would lie (within ``TOPPLED_GAP`` of the walls, not ``gap``: it tips
+over inside the bin, it is not lowered past the rim lying), and the hand's way must clear the
+map; a lying chips can or cracker box leaves the bin's volume to the next objects that a standing
+one fills above the rim.
 """
 from __future__ import annotations
 
@@ -66,6 +68,9 @@ TIPPING_COST = 1.0
 SUPPORT_TOL = 0.01
 #: m, the centre must lie this far inside the box of the cells that bear it
 SUPPORT_MARGIN = 0.01
+#: m, a pushed-over object's footprint lying is kept this far inside the bin's inner walls (not
+#: ``gap``: it is not lowered past the rim lying, it tips over inside; the map's noise)
+TOPPLED_GAP = 0.005
 #: observed points a height-map cell needs for the camera's view to set its height
 OBSERVED_MIN_POINTS = 3
 #: cheapest cells per yaw among which the kept ones are chosen at least ``spacing`` apart
@@ -304,6 +309,10 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     I, J = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     X = bmap.origin[0] + bmap.cell * I
     Y = bmap.origin[1] + bmap.cell * J
+    # where a pushed-over object may lie: the inner area less TOPPLED_GAP (the hand's map is the
+    # object's inside it)
+    inner_half = scene.bin_inner_extents[:2] / 2 - TOPPLED_GAP
+    lying = np.where((np.abs(X) <= inner_half[0]) & (np.abs(Y) <= inner_half[1]), bmap.hand, np.inf)
 
     def score(rest: np.ndarray, pts: np.ndarray, steady: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``,
@@ -354,7 +363,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
             u = closing  # the other way along it is the hand turned a half turn: another yaw
             pt, s_p, z_p = _toppled(po, u)
             tc, tl = _profile(pt, bmap.cell)
-            rest_t = np.where(np.isfinite(rest), _rest(bmap.obj, tc, tl, np.inf, window), np.inf)
+            rest_t = np.where(np.isfinite(rest), _rest(lying, tc, tl, np.inf, window), np.inf)
             d = float(np.ptp(po[:, :2] @ u[:2])) + push_extra
             if hand_rest is not None:  # the hand, at the height it releases at, clears the map on its way
                 for f in (0.5, 1.0):
@@ -363,7 +372,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
                     shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
                     rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
-            steady_t = _supported(bmap.obj, tc, tl, rest_t, pt[:, :2].mean(0) / bmap.cell, np.inf, window,
+            steady_t = _supported(lying, tc, tl, rest_t, pt[:, :2].mean(0) / bmap.cell, np.inf, window,
                                   margin=SUPPORT_MARGIN / bmap.cell)
             variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t))
         for topple, pts, c, centre_z in variants:

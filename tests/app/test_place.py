@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from app.place import bin_map, place_poses, surface_points
+from app.place import TOPPLED_GAP, bin_map, place_poses, surface_points
 from robot.scene import build_static_scene
 
 YAWS = np.linspace(-np.pi, np.pi, 16, endpoint=False)
@@ -202,8 +202,29 @@ def test_a_tall_can_is_offered_pushed_over_and_lies_inside_the_bin(scene):
     lying = (np.linalg.inv(scene.T_world_bin) @ T_lying @ np.c_[v, np.ones(len(v))].T).T[:, :3]
     assert lying[:, 2].min() == pytest.approx(0.0, abs=0.003) and lying[:, 2].max() == pytest.approx(2 * r, abs=0.004)
     half = scene.bin_inner_extents[:2] / 2
-    assert np.all(np.abs(lying[:, :2]) <= half - 0.015)
+    assert np.all(np.abs(lying[:, :2]) <= half - TOPPLED_GAP + 0.003)
     assert max(np.ptp(lying[:, 0]), np.ptp(lying[:, 1])) == pytest.approx(h, abs=0.004)
+
+
+def test_pushed_over_an_object_may_lie_nearer_the_walls_than_it_could_be_lowered(scene, monkeypatch):
+    """A 25 x 5.5 cm slab standing 19 cm tall (a power drill's footprint) fits the bin only along
+    its length; pushed over across it, standing and lying it spans 24.5 cm of the bin's 28 cm width:
+    more than the width less the 2 cm kept to the walls for lowering it in standing, which lying
+    (tipped over inside the bin, never lowered past the rim) it need not keep."""
+    box, T = _held_box(scene, (0.25, 0.055, 0.19))
+    pts, kw = surface_points(box), dict(yaws=YAWS, clearance=0.03, topple_above=0.03)
+    poses, info = place_poses(scene, bin_map(scene, [], gap=0.02), T, pts, np.zeros((0, 3)), **kw)
+    assert info["pushed"] > 0 and poses[0].push is not None
+    assert info["centre_z"] == pytest.approx(0.055 / 2, abs=0.004)  # lying on its broad side
+    best = poses[0]
+    T_lying = best.toppled(best.T_world_tcp @ np.linalg.inv(T), best.T_world_tcp)
+    lying = (np.linalg.inv(scene.T_world_bin) @ T_lying @ np.c_[box.vertices, np.ones(8)].T).T[:, :3]
+    half = scene.bin_inner_extents[:2] / 2
+    assert np.all(np.abs(lying[:, :2]) <= half - TOPPLED_GAP + 1e-6)
+    assert np.max(np.abs(lying[:, 1])) > half[1] - 0.02  # nearer a long wall than the lowering gap
+    monkeypatch.setattr("app.place.TOPPLED_GAP", 0.02)  # kept as far from the walls as a lowered one
+    poses, info = place_poses(scene, bin_map(scene, [], gap=0.02), T, pts, np.zeros((0, 3)), **kw)
+    assert info["pushed"] == 0 and poses[0].push is None
 
 
 def _layer(scene, x, y, height):
