@@ -349,7 +349,7 @@ planning:
   recheck_joint_step_deg: 0.25  # deg, dense re-check of output trajectories
   recheck_ee_step_m: 0.001    # m, dense re-check of output trajectories
   smooth_iterations: 100      # shortcut attempts
-  smooth_time_s: 0.5          # s, shortcut time cap: smooth_iterations is the budget (a heavy path's 100 take ~0.12 s on 2 cores); a cap that cuts them makes the path, and the run, depend on the machine's speed and load
+  smooth_time_s: 3.0          # s, shortcut time cap, a safety only: smooth_iterations is the budget (a heavy path's 100 take ~0.12 s on 2 cores, twice that on a slowed host); a cap that cuts them makes the path, and the run, depend on the machine's speed and load (0.5 s did, on a host running 1.5-2x slower)
   collision_margin: 0.005     # m, clearance required to the environment
   velocity_scale: 1.0         # fraction of the robot's joint velocity limits
   acceleration_scale: 1.0     # fraction of the robot's joint acceleration limits

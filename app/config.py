@@ -134,7 +134,7 @@ class PlanningConfig:
     recheck_joint_step_deg: float = field(default=0.25, metadata=spec("deg", lo=0.01, hi=30, doc="dense re-check of outputs"))
     recheck_ee_step_m: float = field(default=0.001, metadata=spec("m", lo=0.0001, hi=0.1))
     smooth_iterations: int = field(default=100, metadata=spec(lo=0, hi=100000, doc="shortcut attempts"))
-    smooth_time_s: float = field(default=0.5, metadata=spec("s", lo=0, hi=60, doc="shortcut time cap: smooth_iterations is the budget (a heavy path's 100 take ~0.12 s on 2 cores); a cap that cuts them makes the path, and the run, depend on the machine's speed and load"))
+    smooth_time_s: float = field(default=3.0, metadata=spec("s", lo=0, hi=60, doc="shortcut time cap, a safety only: smooth_iterations is the budget (a heavy path's 100 take ~0.12 s on 2 cores, twice that on a slowed host); a cap that cuts them makes the path, and the run, depend on the machine's speed and load (0.5 s did, on a host running 1.5-2x slower)"))
     collision_margin: float = field(default=0.005, metadata=spec("m", lo=0, hi=0.1, doc="clearance required to the environment"))
     velocity_scale: float = field(default=1.0, metadata=spec(lo=0.01, hi=1, doc="fraction of the robot's joint velocity limits"))
     acceleration_scale: float = field(default=1.0, metadata=spec(lo=0.01, hi=1, doc="fraction of the acceleration limits"))
