@@ -10,6 +10,7 @@ Conventions
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -29,11 +30,45 @@ def wxyz_to_xyzw(q: Sequence[float]) -> np.ndarray:
 
 
 def pose_to_matrix(position: Sequence[float], orientation_xyzw: Sequence[float]) -> np.ndarray:
-    """(3,) position and (4,) x, y, z, w quaternion -> (4, 4) transform."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(np.asarray(orientation_xyzw, float)).as_matrix()
+    """(3,) position and (4,) x, y, z, w quaternion (normalised here) -> (4, 4) transform.
+
+    Written out rather than through SciPy's ``Rotation``: the simulator's link poses come through
+    here tens of thousands of times a run, and ``Rotation.from_quat`` costs ~50 us a call."""
+    x, y, z, w = (float(v) for v in orientation_xyzw)
+    n = x * x + y * y + z * z + w * w
+    if not n > 0 or not math.isfinite(n):
+        raise ValueError(f"orientation {list(orientation_xyzw)} is no rotation quaternion")
+    s = 2.0 / n
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = s * x * x, s * y * y, s * z * z, s * x * y, s * x * z, s * y * z, s * w * x, s * w * y, s * w * z
+    T = np.array([[1.0 - yy - zz, xy - wz, xz + wy, 0.0],
+                  [xy + wz, 1.0 - xx - zz, yz - wx, 0.0],
+                  [xz - wy, yz + wx, 1.0 - xx - yy, 0.0],
+                  [0.0, 0.0, 0.0, 1.0]])
     T[:3, 3] = np.asarray(position, float)
     return T
+
+
+def rotation_vectors(R: np.ndarray) -> np.ndarray:
+    """(m, 3) axis-angle vectors (rad) of (m, 3, 3) rotation matrices: the log map. What SciPy's
+    ``Rotation.from_matrix(R).as_rotvec()`` gives (to ~1e-15), at a fraction of its per-call cost
+    (the IK takes one per iteration): from the skew part and the trace (angle = atan2(2 sin,
+    2 cos)); rotations within 0.3 rad of a half turn, where the skew part loses the axis, through
+    SciPy."""
+    R = np.asarray(R, float)
+    s = np.empty((len(R), 3))
+    s[:, 0] = R[:, 2, 1] - R[:, 1, 2]
+    s[:, 1] = R[:, 0, 2] - R[:, 2, 0]
+    s[:, 2] = R[:, 1, 0] - R[:, 0, 1]  # 2 sin(angle) axis
+    c = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0  # 2 cos(angle)
+    sn = np.sqrt(np.einsum("ij,ij->i", s, s))
+    angle = np.arctan2(sn, c)
+    small = sn < 1e-6
+    scale = np.where(small, 0.5 + angle * angle / 12.0, angle / np.where(small, 1.0, sn))
+    out = scale[:, None] * s
+    half_turn = c < 2.0 * math.cos(math.pi - 0.3)
+    if half_turn.any():
+        out[half_turn] = Rotation.from_matrix(R[half_turn]).as_rotvec()
+    return out
 
 
 def matrix_to_pose(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

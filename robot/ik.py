@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from perception.transforms import rotation_vectors
 
 __all__ = ["BatchIK", "TrackFailure", "ROT_WEIGHT", "MAX_STEP"]
 
@@ -34,6 +35,15 @@ class TrackFailure:
     position_error: float
     rotation_error: float
     jump: float
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products over the last axis (np.cross's result, without its per-call overhead)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 class BatchIK:
@@ -67,7 +77,7 @@ class BatchIK:
         lever = T[:, None, :3, 3] - F[:, :-1, :3, 3]
         J = np.zeros((len(T), 6, len(self._axis)))
         rev = self._revolute
-        J[:, :3, rev] = np.transpose(np.cross(axes[:, rev], lever[:, rev]), (0, 2, 1))
+        J[:, :3, rev] = np.transpose(_cross(axes[:, rev], lever[:, rev]), (0, 2, 1))
         J[:, 3:, rev] = rot_weight * np.transpose(axes[:, rev], (0, 2, 1))
         J[:, :3, ~rev] = np.transpose(axes[:, ~rev], (0, 2, 1))
         return J
@@ -82,7 +92,7 @@ class BatchIK:
         """(m,) position (m) and rotation (rad) residuals of (m, n) configurations to (m, 4, 4) targets."""
         T = self.tcp(Q)
         pe = np.linalg.norm(targets[:, :3, 3] - T[:, :3, 3], axis=1)
-        re = Rotation.from_matrix(targets[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))).magnitude()
+        re = np.linalg.norm(rotation_vectors(targets[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))), axis=1)
         return pe, re
 
     def solve(self, targets: np.ndarray, seeds: np.ndarray, iterations: int, pos_tol: float = 5e-4,
@@ -106,7 +116,7 @@ class BatchIK:
             T = F[:, -1] @ self.T_ee_tcp
             tgt = targets[idx]
             dp = tgt[:, :3, 3] - T[:, :3, 3]
-            dr = Rotation.from_matrix(tgt[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1))).as_rotvec()
+            dr = rotation_vectors(tgt[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1)))
             pe[idx], re[idx] = np.linalg.norm(dp, axis=1), np.linalg.norm(dr, axis=1)
             done = (pe[idx] <= pos_tol) & (re[idx] <= rot_tol)
             active[idx[done]] = False
