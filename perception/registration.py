@@ -331,15 +331,25 @@ def _level(points: np.ndarray, model: _MeshModel, s0: float, voxel: float, grid_
     return _Level(_voxel_mean(points, voxel), s0 * model.pts[k], model.nrm[k], voxel, grid_margin, **back)
 
 
-def surface_motion(pts: np.ndarray, T: np.ndarray) -> float:
+#: samples of the surface whose distances measure a refinement's motion (every k-th of the mesh's
+#: samples, measured to all of them): the RMS of 3000 distances is as good as that of 12000, and a
+#: far motion's nearest-neighbour queries are slow (4 x 12000 of them took 0.1 s)
+MOTION_QUERIES = 3000
+
+
+def surface_motion(pts: np.ndarray, T: np.ndarray, queries: int = MOTION_QUERIES) -> float:
     """How far the rigid motion ``T`` moves a surface, given by dense samples ``pts`` (N, 3): the RMS
-    distance of the moved samples to the nearest unmoved one, both ways. A motion along the
-    surface's own symmetry (a sphere turned about its centre, a cylinder about its axis, a box
-    slid along a face) moves it little; the displacement of the samples themselves would not tell
-    a turned ball from one moved by its diameter."""
-    moved = pts @ T[:3, :3].T + T[:3, 3]
-    d_fwd = cKDTree(pts).query(moved)[0]
-    d_back = cKDTree(moved).query(pts)[0]
+    distance of the moved samples to the nearest unmoved one, both ways (every ``N // queries``-th
+    sample measured, against all of them). A motion along the surface's own symmetry (a sphere
+    turned about its centre, a cylinder about its axis, a box slid along a face) moves it little;
+    the displacement of the samples themselves would not tell a turned ball from one moved by its
+    diameter."""
+    pts = np.asarray(pts, float)
+    R, t = T[:3, :3], T[:3, 3]
+    tree = cKDTree(pts)
+    q = pts[::max(1, len(pts) // max(int(queries), 1))]
+    d_fwd = tree.query(q @ R.T + t)[0]  # moved samples to the unmoved surface
+    d_back = tree.query((q - t) @ R)[0]  # unmoved samples to the moved surface (|p - T x| = |T^-1 p - x|)
     return float(np.sqrt((np.mean(d_fwd ** 2) + np.mean(d_back ** 2)) / 2))
 
 
