@@ -214,11 +214,12 @@ def _supported(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, rest: np.nd
     (wi, wj), views = _shifted(grid, cells, pad_value, window)
     r = rest[wi, wj]
     lo, hi = np.full((2, *r.shape), np.inf), np.full((2, *r.shape), -np.inf)
+    r_tol = r - tol
     for (di, dj), under, b in zip(cells, views, low):
-        bears = under - b >= r - tol
+        bears = under - b >= r_tol
         for k, d in enumerate((di, dj)):
-            lo[k] = np.where(bears, np.minimum(lo[k], d), lo[k])
-            hi[k] = np.where(bears, np.maximum(hi[k], d), hi[k])
+            np.minimum(lo[k], d, out=lo[k], where=bears)
+            np.maximum(hi[k], d, out=hi[k], where=bears)
     inside = np.all((lo + margin <= centre[:, None, None]) & (centre[:, None, None] <= hi - margin), axis=0)
     out = np.ones(grid.shape, bool)
     out[wi, wj] = inside
