@@ -422,6 +422,7 @@ run:
   drag_press: 0.01               # m, where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)
   max_pushes: 3                  # pushes (or drags) per object at most: one may not bring it far enough
   push_min_offset: 0.1           # m, objects whose centre lies nearer the workspace's middle than this are not pushed
+  perception_workers: 0           # processes that perceive a frame's objects side by side (depth, generation, registration; the same results): 0: one per CPU core, at most 4; 1: in the runner's process. Model backends (depth_anything_v2, hunyuan3d) always run in the runner's process
 
 sandbox:
   image_width: 800                # px, grasps.png width

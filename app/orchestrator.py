@@ -98,6 +98,7 @@ from app.perceive import PerceivedObject, perceive, record_perceived, same_colou
 from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
 from app.place import bin_view
 from app.record import WORLD_STATE, SessionWriter, bin_frame_id, frame_id, object_id
+from app.workers import Workers
 from app.stats import describe
 from grasping.gripper import GripperModel
 from grasping.samplers import SAMPLERS
@@ -163,6 +164,7 @@ class RunConfig:
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
     max_pushes: int = field(default=3, metadata=spec("", 0, 10, "pushes (or drags) per object at most: one may not bring it far enough"))
     push_min_offset: float = field(default=0.1, metadata=spec("m", 0.0, 1.0, "objects whose centre lies nearer the workspace's middle than this are not pushed (a push would not bring them within reach)"))
+    perception_workers: int = field(default=0, metadata=spec("", 0, 64, "processes that perceive a frame's objects side by side (depth, generation, registration; the same results): 0: one per CPU core, at most 4; 1: in the runner's process. Model backends (depth_anything_v2, hunyuan3d) always run in the runner's process"))
 
 
 # --------------------------------------------------------------------------- helpers
@@ -266,8 +268,10 @@ class Runner:
     """State of one run (see the module notes); :func:`run_session` drives it."""
 
     def __init__(self, config, world: World, twin: Twin, rec: SessionWriter, rng: np.random.Generator,
-                 prompt: str, progress: Callable[[str], None], bin_rng: np.random.Generator | None = None):
+                 prompt: str, progress: Callable[[str], None], bin_rng: np.random.Generator | None = None,
+                 workers: Workers | None = None):
         self.config, self.world, self.twin, self.rec, self.rng = config, world, twin, rec, rng
+        self.workers = workers  # processes perceiving a frame's objects side by side (None: this one)
         # the camera over the bin's noise draws apart: with it or without, the run is the same
         self.bin_rng = bin_rng if bin_rng is not None else np.random.default_rng(2)
         self.bin_frame = self.bin_render = None  # the last frame of the camera over the bin and its render (None: there is none)
@@ -349,7 +353,7 @@ class Runner:
         t0 = time.perf_counter()
         seed = int(self.rng.integers(2**31))
         result = perceive(self.frame, self.config, "", seed=seed, truth=self.render.body,
-                          exclude_ids=self._not_objects())
+                          exclude_ids=self._not_objects(), workers=self.workers)
         # and the table beside the bin, where objects fallen out of it lie, from the camera over it
         seen = [(p, self.fid) for p in result.objects]
         beside = self._perceive_beside_bin(seed, result.objects)
@@ -468,7 +472,8 @@ class Runner:
             return None
         avoid = [b for b in map(object_bounds, main) if b is not None]
         result, notes = perceive_beside_bin(self.bin_frame, self.config, self.twin.scene, seed=seed, avoid=avoid,
-                                            truth=self.bin_render.body, exclude_ids=self._not_objects())
+                                            truth=self.bin_render.body, exclude_ids=self._not_objects(),
+                                            workers=self.workers)
         if result is None:
             return None
         self.rec.event("perception", "beside_bin", frame=self.bin_frame.frame_id, objects=len(result.objects),
@@ -1080,7 +1085,9 @@ def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gu
     # load the object set before creating the record, so a bad --objects leaves nothing behind
     models = load_object_set(objects) if objects is not None else None
     prompt = config.run.prompt if prompt is None else prompt
-    with World(config, gui=gui) as world, Twin(config) as twin:
+    # the workers start first: their imports overlap building the world
+    with Workers(config.run.perception_workers).start() as workers, World(config, gui=gui) as world, \
+            Twin(config) as twin:
         with SessionWriter(out, seed=seed, config=config.to_dict(), robot=robot_info(world),
                            camera=world.camera.info()) as rec:
             if models is None:
@@ -1109,12 +1116,16 @@ def run_session(config, out: Path, *, seed: int, objects: Path | None = None, gu
                 return True
 
             place_next()
-            runner = Runner(config, world, twin, rec, rng, prompt, progress, bin_rng=np.random.default_rng([seed, 2]))
+            runner = Runner(config, world, twin, rec, rng, prompt, progress, bin_rng=np.random.default_rng([seed, 2]),
+                            workers=workers)
             status = "aborted"
             try:
                 runner.run(place_next)
                 status = "complete"
             finally:
+                if workers.broken:  # the run went on in this process
+                    rec.event("perception", "workers_failed", reason=workers.broken)
+                    progress(f"perception workers given up ({workers.broken}); perceived in the runner's process")
                 world.record_poses("final")
                 rec.write_truth(world.truth(relative_to=out))
                 summary = runner.summary(status)

@@ -70,12 +70,18 @@ def _backend(section):
 
 
 def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np.ndarray | None = None,
-             exclude_ids: set[int] | None = None, workspace: np.ndarray | None = None) -> PerceptionResult:
+             exclude_ids: set[int] | None = None, workspace: np.ndarray | None = None,
+             workers=None, screen=None) -> PerceptionResult:
     """Run every perception stage on ``frame`` for the objects the prompt selects.
 
     ``workspace``: (2, 3) world box where objects may stand (None: :func:`workspace_bounds`).
     ``truth`` (the simulator's segmentation buffer) and ``exclude_ids`` are used only by the oracle
-    segmentation, a debugging backend.
+    segmentation, a debugging backend. ``workers`` (:class:`app.workers.Workers`): the objects'
+    depth, generation and registration run side by side in its processes where the backends allow
+    (:func:`parallel_backends`); the results are the same as in this process. ``screen``: a
+    picklable callable given each object's refined (N, 3) world points after its depth stage; the
+    reason it returns (None: none) leaves that object out of generation and registration (kept,
+    not ``ok``, with the reason): what the caller would throw away costs no mesh.
     """
     name, params = _backend(config.segmentation)
     t0 = time.perf_counter()
@@ -85,12 +91,33 @@ def perceive(frame: Frame, config, prompt: str = "", *, seed: int = 0, truth: np
     seg_ms = 1000 * (time.perf_counter() - t0)
     seg_info = {"timings_ms": dict(seg.timings_ms), "gpu_peak_mb": dict(getattr(seg, "gpu_peak_mb", {}) or {})}
     load_ms = float(seg.timings_ms.get("load", 0.0))
-    objects = [perceive_detection(frame, d, config, seed=seed, table_plane=seg.table_plane,
-                                  segmentation_ms=seg_ms - load_ms, segmentation_info=seg_info)
-               for d in seg.detections]
+    tasks = [(frame, d, config, seed, seg.table_plane, seg_ms - load_ms, seg_info, screen) for d in seg.detections]
+    if workers is not None and parallel_backends(config):
+        objects = workers.map(_perceive_task, tasks)
+    else:
+        objects = [_perceive_task(t) for t in tasks]
     mark_fragments(objects, config.registration.fragment_distance, config.registration.fragment_fraction)
     join_occluded_pieces(objects, frame, config.registration.occluded_gap)
     return PerceptionResult(objects, seg.message, seg_ms)
+
+
+#: depth and generation backends that run in worker processes: CPU numpy/Open3D work. A model
+#: backend would load its weights (and take GPU memory) once per worker; it runs in this process
+PARALLEL_DEPTH = ("sensor", "filtered")
+PARALLEL_GENERATION = ("completion", "hull")
+
+
+def parallel_backends(config) -> bool:
+    """Whether ``config``'s per-object backends may run in worker processes (:data:`PARALLEL_DEPTH`,
+    :data:`PARALLEL_GENERATION`)."""
+    return config.depth.backend in PARALLEL_DEPTH and config.generation.backend in PARALLEL_GENERATION
+
+
+def _perceive_task(task: tuple) -> "PerceivedObject":
+    """:func:`perceive_detection` on one picklable tuple: what a worker process is given."""
+    frame, detection, config, seed, table_plane, seg_ms, seg_info, screen = task
+    return perceive_detection(frame, detection, config, seed=seed, table_plane=table_plane,
+                              segmentation_ms=seg_ms, segmentation_info=seg_info, screen=screen)
 
 
 #: samples along the line between two pieces, and the share of them that must lie hidden
@@ -257,8 +284,10 @@ def same_colour(a: PerceivedObject, b: PerceivedObject) -> bool:
 
 
 def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int = 0, table_plane=None,
-                       segmentation_ms: float = 0.0, segmentation_info: dict | None = None) -> PerceivedObject:
+                       segmentation_ms: float = 0.0, segmentation_info: dict | None = None,
+                       screen=None) -> PerceivedObject:
     """Depth, generation and registration for one detection; failures are kept with their reason.
+    ``screen`` (see :func:`perceive`) may stop it after the depth stage.
 
     A model backend's one-off weight loading (its ``info["timings_ms"]["load"]``) is taken out of
     its stage's time and kept in ``stage_info``, so that Table I times the inference."""
@@ -289,6 +318,11 @@ def perceive_detection(frame: Frame, detection: Detection, config, *, seed: int 
         depth = np.where(detection.mask, refined, frame.depth).astype(np.float32)
         points, _ = Frame(frame.rgb, refined, frame.K, frame.T_world_camera).points_world(detection.mask)
         out.points = points
+        reason = screen(points) if screen is not None else None
+        if reason:
+            out.reason = reason
+            out.timings_ms["total"] = sum(v for k, v in out.timings_ms.items() if k in STAGES)
+            return out
         obs = Observation(points=points, T_world_camera=frame.T_world_camera, K=frame.K, mask=detection.mask,
                           depth=depth, table_height=config.world.table_height, table_plane=table_plane, rgb=frame.rgb)
         gname, gparams = _backend(config.generation)

@@ -120,11 +120,12 @@ def test_ctrl_c_mid_pick_leaves_a_readable_aborted_record(tmp_path, monkeypatch)
     assert all("final" in o["poses"] for o in rec.truth()["objects"])
 
 
-def _run_two_attempts_each(tmp_path, n_objects: int) -> tuple[SessionReader, dict]:
-    """``twinpick run`` on built-in shapes, two attempts per object; (the record, its summary)."""
+def _run_two_attempts_each(tmp_path, n_objects: int, *extra: str) -> tuple[SessionReader, dict]:
+    """``twinpick run`` on built-in shapes, two attempts per object (``extra``: more arguments);
+    (the record, its summary)."""
     out = tmp_path / "s"
     assert main(["run", "--n-objects", str(n_objects), "--seed", "2", "--out", str(out), "--quiet",
-                 "--set", "run.max_attempts_per_object=2", "--set", "run.max_dry_attempts=2"]) == 0
+                 "--set", "run.max_attempts_per_object=2", "--set", "run.max_dry_attempts=2", *extra]) == 0
     rec = SessionReader(out)
     return rec, rec.summary()
 
@@ -153,7 +154,8 @@ def test_objects_that_never_register_are_tracked_by_their_masks_and_skipped(tmp_
     def no_mesh(*a, **k):
         raise ValueError("generation: too few points")
     monkeypatch.setitem(generation.GENERATORS, "completion", no_mesh)
-    rec, s = _run_two_attempts_each(tmp_path, 2)
+    # perceived in this process: worker processes would not see the patch
+    rec, s = _run_two_attempts_each(tmp_path, 2, "--set", "run.perception_workers=1")
     assert rec.meta["status"] == "complete" and s["successes"] == 0
     assert len(s["tracks"]) == 2 and {t["attempts"] for t in s["tracks"]} == {2}
 

@@ -187,3 +187,33 @@ def test_two_pieces_of_one_colour_either_side_of_a_nearer_object_are_one():
         assert join_occluded_pieces(objs, frame, 0.1) == [] and objs[1].ok, kw
     frame, objs = scene()
     assert join_occluded_pieces(objs, frame, 0.05) == [] and join_occluded_pieces(objs, frame, 0.0) == []
+
+
+def test_perceived_in_worker_processes_the_objects_are_the_same(scene):
+    from app.workers import Workers
+    world, frame, render = scene
+    alone = perceive(frame, Config(), "", seed=3)
+    with Workers(2) as workers:
+        side_by_side = perceive(frame, Config(), "", seed=3, workers=workers)
+        assert workers.parallel, workers.broken
+    assert len(side_by_side.objects) == len(alone.objects) == 2
+    for a, b in zip(alone.objects, side_by_side.objects):
+        assert a.ok and b.ok and a.generated.method == b.generated.method
+        assert np.array_equal(a.registered.mesh.vertices, b.registered.mesh.vertices)
+        assert np.array_equal(a.registered.T_world_mesh, b.registered.T_world_mesh)
+
+
+def test_a_screened_object_gets_no_mesh_and_keeps_the_reason(scene):
+    world, frame, render = scene
+    seen = []
+
+    def screen(points):
+        seen.append(len(points))
+        return "left out by the test" if len(seen) == 1 else None
+
+    result = perceive(frame, Config(), "", screen=screen)
+    assert len(seen) == 2 and all(n > 100 for n in seen)
+    first, second = result.objects
+    assert first.registered is None and first.generated is None and not first.ok
+    assert first.reason == "left out by the test" and len(first.points) == seen[0]
+    assert "generation" not in first.timings_ms and second.ok
