@@ -16,9 +16,12 @@ simulator masks cover whatever that camera sees, the bin's contents too).
 """
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import dataclass
 
-from app.perceive import PerceivedObject, PerceptionResult, perceive, workspace_bounds
+import numpy as np
+from scipy.spatial import cKDTree
+
+from app.perceive import PerceivedObject, PerceptionResult, perceive, same_colour, workspace_bounds
 from perception.frame import Frame
 from perception.transforms import transform_points
 
@@ -78,11 +81,14 @@ def across_wall(points: np.ndarray, config, scene) -> bool:
     """Whether an object's observed points reach over the bin's wall: some lie within
     ``ACROSS_REACH`` beyond its outer walls, above the rim less ``ACROSS_BELOW_RIM`` (an object lying
     on the table against the wall stays under the rim there)."""
+    return _across(points, scene.T_world_bin, _outer_half(config), float(scene.bin_inner_extents[2]))
+
+
+def _across(points, T_world_bin: np.ndarray, outer_half: np.ndarray, rim: float) -> bool:
     if points is None or not len(points):
         return False
-    local = transform_points(np.linalg.inv(scene.T_world_bin), np.asarray(points, float))
-    near = np.all(np.abs(local[:, :2]) <= _outer_half(config) + ACROSS_REACH, axis=1)
-    rim = scene.bin_inner_extents[2]
+    local = transform_points(np.linalg.inv(T_world_bin), np.asarray(points, float))
+    near = np.all(np.abs(local[:, :2]) <= outer_half + ACROSS_REACH, axis=1)
     return bool(np.any(near & (local[:, 2] >= rim - ACROSS_BELOW_RIM)))
 
 
@@ -100,6 +106,47 @@ def _overlaps(bounds: np.ndarray, others: list[np.ndarray], grow: float = 0.01) 
                for o in others)
 
 
+@dataclass(frozen=True)
+class _Screen:
+    """:func:`app.perceive.perceive`'s screen beside the bin: an object whose refined points lie
+    across the bin's wall, or whose points' box overlaps one perceived from the main camera, is left
+    out before its mesh is generated (the same tests the result is put to after, on the points;
+    a registered mesh's box only grows on its points'). Plain data: it travels to the workers."""
+
+    T_world_bin: np.ndarray
+    outer_half: np.ndarray
+    rim: float
+    avoid: tuple
+
+    def __call__(self, points: np.ndarray) -> str | None:
+        if _across(points, self.T_world_bin, self.outer_half, self.rim):
+            return ACROSS_REASON
+        if len(points) and _overlaps(np.array([points.min(0), points.max(0)]), list(self.avoid)):
+            return SEEN_REASON
+        return None
+
+
+ACROSS_REASON, SEEN_REASON = "across the bin's wall", "seen by the main camera too"
+
+
+def _piece_of_left_out(p: PerceivedObject, left_out: list[PerceivedObject], config) -> bool:
+    """Whether ``p`` is a piece of an object left out (:func:`app.perceive.mark_fragments`'s test
+    on that object's points, which have no mesh: at least ``registration.fragment_fraction`` of
+    ``p``'s points within ``registration.fragment_distance`` of them, a larger mask, the same
+    colour): it goes with it."""
+    r = config.registration
+    if r.fragment_fraction <= 0 or p.points is None or not len(p.points):
+        return False
+    for o in left_out:
+        if (o.points is None or not len(o.points) or o.detection.mask.sum() <= p.detection.mask.sum()
+                or not same_colour(p, o)):
+            continue
+        d = cKDTree(o.points).query(p.points, distance_upper_bound=r.fragment_distance)[0]
+        if np.mean(d <= r.fragment_distance) >= r.fragment_fraction:
+            return True
+    return False
+
+
 def perceive_beside_bin(frame: Frame, config, scene, *, prompt: str = "", seed: int = 0,
                         avoid: list[np.ndarray] = (), **kwargs) -> tuple[PerceptionResult | None, list[str]]:
     """Perceive the objects on the table beside the bin in a frame of the camera over the bin
@@ -112,18 +159,27 @@ def perceive_beside_bin(frame: Frame, config, scene, *, prompt: str = "", seed: 
     masked, standing = beside_bin_frame(frame, config, scene)
     if standing < STANDING_PIXELS:
         return None, []
-    result = perceive(masked, config, prompt, seed=seed, workspace=beside_bin_bounds(config, scene), **kwargs)
-    notes, passed = [], set()
+    result = perceive(masked, config, prompt, seed=seed, workspace=beside_bin_bounds(config, scene),
+                      screen=_Screen(np.asarray(scene.T_world_bin, float), _outer_half(config),
+                                     float(scene.bin_inner_extents[2]), tuple(avoid)), **kwargs)
+    notes, passed, left_out = [], set(), []
     for i, p in enumerate(result.objects):
         bounds = object_bounds(p)
         if not np.any(masked.depth[p.detection.mask] > 0):  # the oracle's masks reach into the bin, the depth does not
             notes.append(f"{p.detection.label}: nothing of it beside the bin")
         elif across_wall(p.points, config, scene):
-            notes.append(f"{p.detection.label}: across the bin's wall")
+            notes.append(f"{p.detection.label}: {ACROSS_REASON}")
+            left_out.append(p)
         elif bounds is not None and _overlaps(bounds, list(avoid)):
-            notes.append(f"{p.detection.label}: seen by the main camera too")
+            notes.append(f"{p.detection.label}: {SEEN_REASON}")
+            left_out.append(p)
         else:
             passed.add(i)
+    for i in sorted(passed):  # a piece of an object left out before its mesh (no host for mark_fragments)
+        p = result.objects[i]
+        if p.fragment_of is None and _piece_of_left_out(p, [o for o in left_out if o.registered is None], config):
+            notes.append(f"{p.detection.label}: a piece of an object left out")
+            passed.discard(i)
     # a fragment (pointing at its host, never itself a fragment, by index) goes with its host
     keep = [i for i in sorted(passed) if result.objects[i].fragment_of in passed | {None}]
     index = {old: new for new, old in enumerate(keep)}

@@ -90,3 +90,46 @@ def test_points_over_the_wall_are_across_it_and_points_beside_it_are_not():
         assert across_wall(np.array([over, low]), config, sc)
         assert not across_wall(np.array([low, far]), config, sc)
         assert not across_wall(np.zeros((0, 3)), config, sc) and not across_wall(None, config, sc)
+
+
+def test_the_screen_leaves_out_before_generation_what_the_result_would_leave_out():
+    """What lies across the wall, and what overlaps an object the main camera perceived, gets no
+    mesh; the screen is plain data (it travels to the perception workers)."""
+    import pickle
+
+    from app.beside_bin import ACROSS_REASON, SEEN_REASON, _outer_half, _Screen
+    config = Config()
+    with World(config) as world:
+        sc = world.scene
+        half = sc.bin_inner_extents[:2] / 2 + config.world.bin.wall_thickness
+        rim = sc.bin_inner_extents[2]
+        over = _bin_point(world, -half[0] - 0.01, 0.0, rim + 0.01)
+        far = _bin_point(world, -half[0] - 0.06, 0.0, rim + 0.05)
+        main_box = np.array([far - 0.02, far + 0.02])
+        screen = pickle.loads(pickle.dumps(_Screen(np.asarray(sc.T_world_bin), _outer_half(config),
+                                                   float(rim), (main_box,))))
+        assert screen(np.array([over, far])) == ACROSS_REASON
+        assert screen(np.array([far, far + 0.01])) == SEEN_REASON
+        assert screen(np.array([far - [0.1, 0, 0], far - [0.12, 0, 0]])) is None
+
+
+def test_a_piece_of_an_object_left_out_goes_with_it():
+    from app.beside_bin import _piece_of_left_out
+    from app.perceive import PerceivedObject
+    from perception.types import Detection
+
+    def obj(points, pixels, colour="red"):
+        mask = np.zeros((10, 20), bool)
+        mask.flat[:pixels] = True
+        return PerceivedObject(Detection(label=f"{colour} object", score=1.0, box=np.array([0, 0, 20, 10]), mask=mask,
+                                         attributes={"colour": colour}), points=np.asarray(points, float))
+
+    config = Config()
+    rng = np.random.default_rng(0)
+    drill = obj(rng.uniform([0, 0, 0], [0.1, 0.05, 0.2], (500, 3)), 150)
+    piece = obj(drill.points[:40] + 0.002, 30)  # on it
+    apart = obj(drill.points[:40] + [0.3, 0, 0], 30)  # 30 cm away
+    blue = obj(drill.points[:40] + 0.002, 30, "blue")
+    assert _piece_of_left_out(piece, [drill], config)
+    assert not _piece_of_left_out(apart, [drill], config) and not _piece_of_left_out(blue, [drill], config)
+    assert not _piece_of_left_out(drill, [piece], config)  # the larger mask is no piece of the smaller
