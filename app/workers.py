@@ -9,8 +9,9 @@ made for it:
 - started from a ``forkserver`` (a clean process that imported :mod:`app.perceive` once, never
   ran OpenMP or a simulator): forking the runner itself, with PyBullet connected and OpenMP's
   threads started, is unsafe;
-- started ahead (:meth:`Workers.start`), while the runner builds its world: the workers' imports
-  (a second or two) are not waited for by the first frame;
+- started ahead (:meth:`Workers.start`), while the runner builds its world; until every worker
+  has started (the forkserver imports the runner's modules, seconds on a busy 2-core machine) maps
+  run in the caller's process rather than wait (:attr:`Workers.ready`);
 - workers ignore Ctrl-C: the runner alone stops the run, writes its record and shuts them down;
 - where a worker dies or the work cannot be pickled, that map is done again in the runner's
   process and the rest of the run goes without workers (:attr:`Workers.broken` says why): a result
@@ -25,6 +26,7 @@ import os
 import pickle
 import signal
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import wait as futures_wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable
 
@@ -61,11 +63,26 @@ class Workers:
         self.preload = preload
         self.broken: str | None = None  # why the pool was given up, if it was
         self._pool: ProcessPoolExecutor | None = None
+        self._warming: list = []  # the workers' first (empty) tasks: done once they have started
 
     @property
     def parallel(self) -> bool:
         """Whether maps run in worker processes (more than one worker, the pool not given up)."""
         return self.n > 1 and self.broken is None
+
+    @property
+    def ready(self) -> bool:
+        """Whether every worker has started (imported what it needs); until then maps run here."""
+        return self._pool is not None and all(f.done() for f in self._warming)
+
+    def wait(self, timeout_s: float = 60.0) -> bool:
+        """Start the workers and wait until they are :attr:`ready` (at most ``timeout_s``); whether
+        they are."""
+        self.start()
+        if self._pool is None:
+            return False
+        futures_wait(self._warming, timeout=timeout_s)
+        return self.ready
 
     def start(self) -> "Workers":
         """Start the processes now (and let them import) rather than at the first map."""
@@ -74,8 +91,8 @@ class Workers:
                 ctx = multiprocessing.get_context("forkserver")
                 ctx.set_forkserver_preload(list(self.preload))
                 self._pool = ProcessPoolExecutor(self.n, mp_context=ctx, initializer=_ignore_interrupt)
-                for _ in range(self.n):  # each worker's start is asked for; nobody waits for it
-                    self._pool.submit(_ready)
+                # each worker's start is asked for; nobody waits for it (see map)
+                self._warming = [self._pool.submit(_ready) for _ in range(self.n)]
             except (OSError, ValueError, RuntimeError) as e:
                 self._give_up(f"workers could not start: {type(e).__name__}: {e}")
         return self
@@ -87,6 +104,8 @@ class Workers:
         if len(items) < 2 or not self.parallel:
             return [fn(x) for x in items]
         self.start()
+        if not self.ready:  # still importing: waiting for them would cost more than they save
+            return [fn(x) for x in items]
         try:
             pickle.dumps(fn)
         except Exception as e:  # a lambda, a closure: it cannot travel

@@ -194,6 +194,7 @@ def test_perceived_in_worker_processes_the_objects_are_the_same(scene):
     world, frame, render = scene
     alone = perceive(frame, Config(), "", seed=3)
     with Workers(2) as workers:
+        assert workers.wait()
         side_by_side = perceive(frame, Config(), "", seed=3, workers=workers)
         assert workers.parallel, workers.broken
     assert len(side_by_side.objects) == len(alone.objects) == 2
