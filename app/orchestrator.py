@@ -959,8 +959,9 @@ class Runner:
             if not seen["in_bin"]:
                 return
             way = "on the way home (wedged in the open hand after the release)" if res.left_on_way_home else "during the transfer"
+            across = f" (and {seen['across_wall']} px across its wall)" if seen.get("across_wall") else ""
             reason = (f"fell into the bin {way}: not seen on the table, and the camera over the bin saw "
-                      f"{seen['pixels']} px of its colour arrive in it")
+                      f"{seen['pixels']} px of its colour arrive in it{across}")
         elif res.left_on_way_home:  # let go over the bin, wedged in the open hand, and gone from it at home
             reason = "fell into the bin on the way home (wedged in the open hand after the release; not seen on the table)"
         elif not self.rc.bin_drop_pixels or (res.bin_change_px or 0) < self.rc.bin_drop_pixels:
