@@ -1004,12 +1004,17 @@ class RobotCollisionModel:
 
     def is_valid(self, q: np.ndarray) -> bool:
         """The planner's state validity checker: ``q`` (n,) within the joint limits and not in
-        collision (clearance to the scene: the scene's margin; to itself: none)."""
+        collision (clearance to the scene: the scene's margin; to itself: none).
+
+        The links no joint moves (the base) are left out: a scene body touching them touches them
+        in every configuration, which no motion changes (an object fallen against the base made
+        every state of every plan invalid); the moving links are checked against it as against
+        any body. :meth:`in_collision` and :meth:`collisions` still report the base's contacts."""
         q = np.asarray(q, float)
         if q.shape != self.lower.shape or not self.within_limits(q):
             return False
         self._update(q)
-        return not (self._env_hit() or self._static_hit() or self._self_hit())
+        return not (self._env_hit() or self._self_hit())
 
     def collisions(self, q: np.ndarray, gripper: float | None = None) -> list[tuple[str, str]]:
         """Every colliding pair at ``q`` (n,) as sorted (name, name) tuples (link, attached object

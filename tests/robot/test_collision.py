@@ -335,3 +335,26 @@ def test_a_mesh_bodys_bvh_is_built_once_per_margin_and_never_shared_in_one_scene
             assert {n for pair in model.collisions(q) for n in pair} & {"cube", "twin"} == names
     finally:
         model.scene = saved
+
+
+def test_a_body_against_the_base_leaves_states_valid_and_still_blocks_the_moving_links():
+    """An object fallen against the robot's base touches it whatever the joints do: it does not
+    make every state invalid, but the arm may still not pass through it."""
+    import trimesh
+
+    from robot.arm import load_robot_spec
+    spec = load_robot_spec("xarm6")
+    T_base = np.eye(4)
+    T_base[2, 3] = 0.75
+    box = trimesh.creation.box((0.06, 0.12, 0.1))
+    scene = CollisionScene(0.005)
+    scene.add_mesh("fallen", box, np.array([[1, 0, 0, -0.02], [0, 1, 0, 0.11], [0, 0, 1, 0.8], [0, 0, 0, 1.0]]))
+    model = RobotCollisionModel(spec, T_base, scene)
+    assert model.collisions(spec.home) == [("fallen", "link_base")]  # reported, and the base only
+    assert model.in_collision(spec.home) and model.is_valid(spec.home)
+    # the moving links are checked against it: configurations that bring one into it are invalid
+    rng = np.random.default_rng(0)
+    lo, hi = np.maximum(model.lower, -np.pi), np.minimum(model.upper, np.pi)
+    hits = [q for q in rng.uniform(lo, hi, (400, 6))
+            if any("fallen" in p and "link_base" not in p for p in model.collisions(q))]
+    assert hits and not any(model.is_valid(q) for q in hits)
