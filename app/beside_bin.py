@@ -118,10 +118,23 @@ class _Screen:
     rim: float
     avoid: tuple
 
+    @classmethod
+    def of(cls, config, scene, avoid) -> "_Screen":
+        return cls(np.asarray(scene.T_world_bin, float), _outer_half(config), float(scene.bin_inner_extents[2]),
+                   tuple(avoid))
+
+    def across(self, points) -> bool:
+        """:func:`across_wall` of these points."""
+        return _across(points, self.T_world_bin, self.outer_half, self.rim)
+
+    def seen(self, bounds: np.ndarray) -> bool:
+        """Whether (2, 3) bounds overlap an object perceived from the main camera."""
+        return _overlaps(bounds, list(self.avoid))
+
     def __call__(self, points: np.ndarray) -> str | None:
-        if _across(points, self.T_world_bin, self.outer_half, self.rim):
+        if self.across(points):
             return ACROSS_REASON
-        if len(points) and _overlaps(np.array([points.min(0), points.max(0)]), list(self.avoid)):
+        if len(points) and self.seen(np.array([points.min(0), points.max(0)])):
             return SEEN_REASON
         return None
 
@@ -159,25 +172,26 @@ def perceive_beside_bin(frame: Frame, config, scene, *, prompt: str = "", seed: 
     masked, standing = beside_bin_frame(frame, config, scene)
     if standing < STANDING_PIXELS:
         return None, []
+    screen = _Screen.of(config, scene, avoid)
     result = perceive(masked, config, prompt, seed=seed, workspace=beside_bin_bounds(config, scene),
-                      screen=_Screen(np.asarray(scene.T_world_bin, float), _outer_half(config),
-                                     float(scene.bin_inner_extents[2]), tuple(avoid)), **kwargs)
-    notes, passed, left_out = [], set(), []
+                      screen=screen, **kwargs)
+    notes, passed, unmeshed = [], set(), []
     for i, p in enumerate(result.objects):
         bounds = object_bounds(p)
         if not np.any(masked.depth[p.detection.mask] > 0):  # the oracle's masks reach into the bin, the depth does not
             notes.append(f"{p.detection.label}: nothing of it beside the bin")
-        elif across_wall(p.points, config, scene):
+        elif screen.across(p.points):
             notes.append(f"{p.detection.label}: {ACROSS_REASON}")
-            left_out.append(p)
-        elif bounds is not None and _overlaps(bounds, list(avoid)):
+        elif bounds is not None and screen.seen(bounds):
             notes.append(f"{p.detection.label}: {SEEN_REASON}")
-            left_out.append(p)
         else:
             passed.add(i)
+            continue
+        if p.registered is None:
+            unmeshed.append(p)
     for i in sorted(passed):  # a piece of an object left out before its mesh (no host for mark_fragments)
         p = result.objects[i]
-        if p.fragment_of is None and _piece_of_left_out(p, [o for o in left_out if o.registered is None], config):
+        if p.fragment_of is None and _piece_of_left_out(p, unmeshed, config):
             notes.append(f"{p.detection.label}: a piece of an object left out")
             passed.discard(i)
     # a fragment (pointing at its host, never itself a fragment, by index) goes with its host

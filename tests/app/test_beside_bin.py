@@ -97,7 +97,7 @@ def test_the_screen_leaves_out_before_generation_what_the_result_would_leave_out
     mesh; the screen is plain data (it travels to the perception workers)."""
     import pickle
 
-    from app.beside_bin import ACROSS_REASON, SEEN_REASON, _outer_half, _Screen
+    from app.beside_bin import ACROSS_REASON, SEEN_REASON, _Screen
     config = Config()
     with World(config) as world:
         sc = world.scene
@@ -106,8 +106,7 @@ def test_the_screen_leaves_out_before_generation_what_the_result_would_leave_out
         over = _bin_point(world, -half[0] - 0.01, 0.0, rim + 0.01)
         far = _bin_point(world, -half[0] - 0.06, 0.0, rim + 0.05)
         main_box = np.array([far - 0.02, far + 0.02])
-        screen = pickle.loads(pickle.dumps(_Screen(np.asarray(sc.T_world_bin), _outer_half(config),
-                                                   float(rim), (main_box,))))
+        screen = pickle.loads(pickle.dumps(_Screen.of(config, sc, [main_box])))
         assert screen(np.array([over, far])) == ACROSS_REASON
         assert screen(np.array([far, far + 0.01])) == SEEN_REASON
         assert screen(np.array([far - [0.1, 0, 0], far - [0.12, 0, 0]])) is None
