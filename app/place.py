@@ -181,48 +181,49 @@ def _lowest(points: np.ndarray, down: np.ndarray, cell: float) -> np.ndarray:
     return points[order[first]]
 
 
-def _shifted(grid: np.ndarray, cells: np.ndarray, pad_value: float, window: tuple[slice, slice] | None):
-    """The TCP cells looked at (``window``, else all of ``grid``) and, per profile cell (di, dj),
-    the part of ``grid`` under it from each of them (padded with ``pad_value``), lazily."""
-    pad = int(np.abs(cells).max()) if len(cells) else 0
-    G = np.pad(grid, pad, constant_values=pad_value)
+def _lifted(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float,
+            window: tuple[slice, slice] | None = None) -> tuple[tuple[slice, slice], np.ndarray]:
+    """The TCP cells looked at (``window``, else all of ``grid``) and (k, h, w): per profile cell
+    (di, dj) of (cells, low), from each of them, the height of ``grid`` under it (padded with
+    ``pad_value``) less its lowest point: the TCP's height where that cell touches down. Shared by
+    :func:`_rest` and :func:`_supported` (one gather, not a Python loop over the cells)."""
     wi, wj = window or (slice(0, grid.shape[0]), slice(0, grid.shape[1]))
-    views = (G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] for di, dj in cells)
-    return (wi, wj), views
+    h, w = wi.stop - wi.start, wj.stop - wj.start
+    if not len(cells):
+        return (wi, wj), np.zeros((0, h, w))
+    pad = int(np.abs(cells).max())
+    G = np.pad(grid, pad, constant_values=pad_value)
+    rows = (pad + wi.start + cells[:, 0])[:, None] + np.arange(h)
+    cols = (pad + wj.start + cells[:, 1])[:, None] + np.arange(w)
+    H = G[rows[:, :, None], cols[:, None, :]]
+    H -= np.asarray(low, float)[:, None, None]
+    return (wi, wj), H
 
 
-def _rest(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, pad_value: float,
-          window: tuple[slice, slice] | None = None) -> np.ndarray:
-    """For every TCP cell of ``grid`` (in ``window``, else all; -inf outside it), the TCP's height
-    when the profile (cells, low) touches down."""
-    (wi, wj), views = _shifted(grid, cells, pad_value, window)
-    part = np.full((wi.stop - wi.start, wj.stop - wj.start), -np.inf)
-    for under, b in zip(views, low):
-        np.maximum(part, under - b, out=part)
-    out = np.full(grid.shape, -np.inf)
-    out[wi, wj] = part
+def _rest(shape: tuple[int, int], window: tuple[slice, slice], H: np.ndarray) -> np.ndarray:
+    """For every TCP cell of a grid of ``shape`` (in ``window``; -inf outside it), the TCP's height
+    when the profile touches down (``H`` from :func:`_lifted`)."""
+    out = np.full(shape, -np.inf)
+    if len(H):
+        out[window] = H.max(0)
     return out
 
 
-def _supported(grid: np.ndarray, cells: np.ndarray, low: np.ndarray, rest: np.ndarray, centre: np.ndarray,
-               pad_value: float, window: tuple[slice, slice] | None = None, tol: float = SUPPORT_TOL,
-               margin: float = 0.0) -> np.ndarray:
-    """For every TCP cell, whether the profile (cells, low) resting at ``rest`` (:func:`_rest`) has
-    its ``centre`` (2,) (cells, from the TCP: where its weight acts) ``margin`` (cells) inside the
-    box of the cells that bear it (those within ``tol`` of touching): False where it would tip off
-    one side."""
-    (wi, wj), views = _shifted(grid, cells, pad_value, window)
-    r = rest[wi, wj]
-    lo, hi = np.full((2, *r.shape), np.inf), np.full((2, *r.shape), -np.inf)
-    r_tol = r - tol
-    for (di, dj), under, b in zip(cells, views, low):
-        bears = under - b >= r_tol
-        for k, d in enumerate((di, dj)):
-            np.minimum(lo[k], d, out=lo[k], where=bears)
-            np.maximum(hi[k], d, out=hi[k], where=bears)
-    inside = np.all((lo + margin <= centre[:, None, None]) & (centre[:, None, None] <= hi - margin), axis=0)
-    out = np.ones(grid.shape, bool)
-    out[wi, wj] = inside
+def _supported(shape: tuple[int, int], window: tuple[slice, slice], H: np.ndarray, cells: np.ndarray,
+               rest: np.ndarray, centre: np.ndarray, tol: float = SUPPORT_TOL, margin: float = 0.0) -> np.ndarray:
+    """For every TCP cell, whether the profile (``cells``; ``H`` from :func:`_lifted`) resting at
+    ``rest`` (:func:`_rest`) has its ``centre`` (2,) (cells, from the TCP: where its weight acts)
+    ``margin`` (cells) inside the box of the cells that bear it (those within ``tol`` of touching):
+    False where it would tip off one side."""
+    out = np.ones(shape, bool)
+    bears = H >= (rest[window] - tol)
+    inside = np.ones(bears.shape[1:], bool)
+    for k in range(2):
+        d = cells[:, k].astype(float)[:, None, None]
+        lo = np.where(bears, d, np.inf).min(0, initial=np.inf)
+        hi = np.where(bears, d, -np.inf).max(0, initial=-np.inf)
+        inside &= (lo + margin <= centre[k]) & (centre[k] <= hi - margin)
+    out[window] = inside
     return out
 
 
@@ -344,18 +345,19 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         Rb = R_bin.T @ R  # TCP axes in the bin frame
         po = obj_tcp @ Rb.T
         oc, ol = _profile(obj_low @ Rb.T, bmap.cell)
-        rest = own = _rest(bmap.obj, oc, ol, np.inf, window)
+        win, H_own = _lifted(bmap.obj, oc, ol, np.inf, window)
+        rest = own = _rest(bmap.obj.shape, win, H_own)
         hand_rest = None
         if len(hand_low):
             hc, hl = _profile(hand_low @ Rb.T, bmap.cell)
-            hand_rest = _rest(bmap.hand, hc, hl, table, window)
+            hand_rest = _rest(bmap.hand.shape, *_lifted(bmap.hand, hc, hl, table, window))
             rest = np.maximum(rest, hand_rest)
         if not np.isfinite(rest).any():
             continue
         info["fits"] += 1
         centre = po[:, :2].mean(0) / bmap.cell  # where its weight acts, in cells from the TCP
         # borne where it comes to rest itself: where the fingers touch down first, it drops from there
-        steady = _supported(bmap.obj, oc, ol, own, centre, np.inf, window, margin=SUPPORT_MARGIN / bmap.cell)
+        steady = _supported(bmap.obj.shape, win, H_own, oc, own, centre, margin=SUPPORT_MARGIN / bmap.cell)
         variants = [(None, po) + score(rest, po, steady)]
         closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
@@ -364,7 +366,8 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
             u = closing  # the other way along it is the hand turned a half turn: another yaw
             pt, s_p, z_p = _toppled(po, u)
             tc, tl = _profile(pt, bmap.cell)
-            rest_t = np.where(np.isfinite(rest), _rest(lying, tc, tl, np.inf, window), np.inf)
+            win_t, H_t = _lifted(lying, tc, tl, np.inf, window)
+            rest_t = np.where(np.isfinite(rest), _rest(lying.shape, win_t, H_t), np.inf)
             d = float(np.ptp(po[:, :2] @ u[:2])) + push_extra
             if hand_rest is not None:  # the hand, at the height it releases at, clears the map on its way
                 for f in (0.5, 1.0):
@@ -373,7 +376,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     src = hand_rest[max(di, 0):nx + min(di, 0), max(dj, 0):ny + min(dj, 0)]
                     shifted[max(-di, 0):nx - max(di, 0), max(-dj, 0):ny - max(dj, 0)] = src
                     rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
-            steady_t = _supported(lying, tc, tl, rest_t, pt[:, :2].mean(0) / bmap.cell, np.inf, window,
+            steady_t = _supported(lying.shape, win_t, H_t, tc, rest_t, pt[:, :2].mean(0) / bmap.cell,
                                   margin=SUPPORT_MARGIN / bmap.cell)
             variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t))
         for topple, pts, c, centre_z in variants:
@@ -382,27 +385,35 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                 finite = finite[np.argpartition(c.flat[finite], NMS_POOL)[:NMS_POOL]]
             flat = finite[np.argsort(c.flat[finite], kind="stable")]
             kept: list[tuple[int, int]] = []
+            near2 = (spacing / bmap.cell) ** 2
             for f in flat:  # finite costs only
                 if len(kept) >= per_yaw:
                     break
                 i, j = divmod(int(f), ny)
-                if any((i - a) ** 2 + (j - b) ** 2 < (spacing / bmap.cell) ** 2 for a, b in kept):
-                    continue
-                kept.append((i, j))
-                z_tcp = max(rest[i, j] + ol.min(), rim) + clearance - ol.min()  # the lowest point above both
+                if not any((i - a) ** 2 + (j - b) ** 2 < near2 for a, b in kept):
+                    kept.append((i, j))
+            if not kept:
+                continue
+            ki, kj = np.array(kept).T
+            low = ol.min()
+            z_tcp = np.maximum(rest[ki, kj] + low, rim) + clearance - low  # the lowest point above both
+            tcp = transform_points(T_bin, np.c_[X[ki, kj], Y[ki, kj], z_tcp])
+            z_mean, z_max = pts[:, 2].mean(), pts[:, 2].max()
+            if topple is not None:
+                u, d, s_p, z_p = topple
+                u_w = R_bin @ u
+                pushed = dict(push=d * u_w, pivot=R_bin @ np.array([s_p * u[0], s_p * u[1], z_p]),
+                              axis=np.cross([0.0, 0.0, 1.0], u_w))
+            for (i, j), t in zip(kept, tcp):
                 T = np.eye(4)
                 T[:3, :3] = R
-                T[:3, 3] = transform_points(T_bin, np.array([[X[i, j], Y[i, j], z_tcp]]))[0]
+                T[:3, 3] = t
                 cost = float(c[i, j]) + abs(float(yaw)) * 1e-4
-                rest_z = dict(centre_z=float(centre_z[i, j]),
-                              top_z=float(centre_z[i, j] - pts[:, 2].mean() + pts[:, 2].max()))
+                rest_z = dict(centre_z=float(centre_z[i, j]), top_z=float(centre_z[i, j] - z_mean + z_max))
                 if topple is None:
                     out.append(PlacePose(T, cost, **rest_z))
                 else:
-                    u, d, s_p, z_p = topple
-                    u_w = R_bin @ u
-                    out.append(PlacePose(T, cost, push=d * u_w, pivot=R_bin @ np.array([s_p * u[0], s_p * u[1], z_p]),
-                                         axis=np.cross([0.0, 0.0, 1.0], u_w), **rest_z))
+                    out.append(PlacePose(T, cost, **{k: v.copy() for k, v in pushed.items()}, **rest_z))
                     info["pushed"] += 1
                 if info["centre_z"] is None or rest_z["centre_z"] < info["centre_z"]:
                     info.update(rest_z)
