@@ -318,3 +318,43 @@ def test_an_object_does_not_rest_on_supports_to_one_side_of_its_centre(scene, mo
     (best, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), yaws=YAWS, clearance=0.03)
     c = centre(best)
     assert abs(c[0]) > hx - edge + 0.005 or abs(c[1]) > hy - edge + 0.005, c
+
+
+def _rest_by_cell(grid, cells, low, pad_value, window):
+    """The rest heights and the support test written out cell by cell: the reference of the
+    gathered versions (:func:`app.place._lifted`)."""
+    pad = int(np.abs(cells).max())
+    G = np.pad(grid, pad, constant_values=pad_value)
+    wi, wj = window
+    views = [G[pad + wi.start + di:pad + wi.stop + di, pad + wj.start + dj:pad + wj.stop + dj] for di, dj in cells]
+    rest = np.full(grid.shape, -np.inf)
+    rest[wi, wj] = np.max([v - b for v, b in zip(views, low)], axis=0)
+    return rest, views
+
+
+def test_the_gathered_rest_and_support_equal_the_cell_by_cell_ones():
+    from app.place import SUPPORT_TOL, _lifted, _rest, _supported
+    rng = np.random.default_rng(3)
+    grid = rng.uniform(0.0, 0.1, (30, 24))
+    grid[rng.random(grid.shape) < 0.1] = np.inf  # cells the object may not go
+    cells = np.unique(rng.integers(-4, 5, (25, 2)), axis=0)
+    low = rng.uniform(-0.2, -0.1, len(cells))
+    window = (slice(3, 27), slice(2, 20))
+    centre = np.array([0.3, -0.4])
+    win, H = _lifted(grid, cells, low, np.inf, window)
+    rest = _rest(grid.shape, win, H)
+    ref_rest, views = _rest_by_cell(grid, cells, low, np.inf, window)
+    np.testing.assert_array_equal(rest, ref_rest)
+    steady = _supported(grid.shape, win, H, cells, rest, centre, margin=0.5)
+    ref = np.ones(grid.shape, bool)
+    r = rest[window]
+    for i in range(r.shape[0]):
+        for j in range(r.shape[1]):
+            bears = [k for k, v in enumerate(views) if v[i, j] - low[k] >= r[i, j] - SUPPORT_TOL]
+            d = cells[bears].astype(float)
+            ref[window[0].start + i, window[1].start + j] = bool(len(bears)) and bool(
+                np.all((d.min(0) + 0.5 <= centre) & (centre <= d.max(0) - 0.5)))
+    np.testing.assert_array_equal(steady, ref)
+    assert 0 < steady[window].sum() < steady[window].size  # both verdicts occur
+    _, empty = _lifted(grid, np.zeros((0, 2), int), np.zeros(0), np.inf, window)
+    assert np.all(_rest(grid.shape, win, empty) == -np.inf)
