@@ -31,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 
+from app.bench.reference import reference_ms
 from app.orchestrator import run_session
 from app.pick import compute_ms
 from app.record import SessionReader, write_json_atomic
@@ -56,6 +57,8 @@ def run(config, objects: Path | None, *, rounds: int, n_objects: int, seed: int,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config = config.replace({"objects.n_objects": n_objects, "objects.batch": batch})
+    reference = {"start": reference_ms(config)}  # the host's speed now (app.bench.reference)
+    progress(f"host reference workload: {reference['start']:.0f} ms")
     t0 = time.perf_counter()
     per_round, attempts = [], []
     for r in range(rounds):
@@ -85,11 +88,13 @@ def run(config, objects: Path | None, *, rounds: int, n_objects: int, seed: int,
                           "failures": s["failures"]})
         progress(f"round {r + 1}: {len(s['objects_in_bin'])} of {s['objects_on_table']} in the bin, "
                  f"{s['truth_successes']} of {s['attempts']} attempts placed, makespan {s['makespan_s']:.1f} s")
+    reference["end"] = reference_ms(config)
     result = {"label": label or "defaults", "rounds": per_round, "summary": summarise(per_round, attempts),
               "attempts": attempts, "n_objects": n_objects, "batch": batch or n_objects, "seed": seed,
               "config": config.to_dict(),
               "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                          "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
+                          "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+                          "reference_ms": reference},
               "seconds": time.perf_counter() - t0}
     write_json_atomic(out / "pick.json", result)
     return result
@@ -167,6 +172,10 @@ def format_table(result: dict) -> str:
         for d in r["disagreements"]:
             lines.append(f"disagreement round {r['round']}: {d['object']} claimed {'placed' if d['placed'] else 'not placed'}"
                          f", truth {'in' if d['truth_placed'] else 'not in'} the bin ({d['reason'] or 'no reason'})")
+    ref = result.get("machine", {}).get("reference_ms")
+    if ref:
+        lines.append(f"host reference workload (app.bench.reference): {ref['start']:.0f} ms before the rounds, "
+                     f"{ref['end']:.0f} ms after (compare compute figures with the host's speed beside them)")
     lines.append(f"targets: >= 95 % in the bin: {f(s['percent_in_bin'], '.1f')} %; claimed = truth: "
                  f"{s['disagreements']} disagreements; median compute per object <= 2 s: "
                  f"{f(s['compute_per_object_s'], '.2f')} s")

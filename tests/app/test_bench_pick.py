@@ -20,6 +20,8 @@ def test_one_round_is_summarised_from_its_record(tmp_path):
     assert s["agreement"] == pytest.approx(1 - s["disagreements"] / s["attempts"])
     table = bench.format_table(result)
     assert "in bin" in table and "makespan/10" in table and "targets:" in table
+    ref = data["machine"]["reference_ms"]  # the host's speed before and after the rounds
+    assert ref["start"] > 0 and ref["end"] > 0 and "host reference workload" in table
 
 
 def test_bad_arguments_are_one_line(tmp_path, capsys):
