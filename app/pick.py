@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -438,7 +439,9 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
     out.n_candidates = len(grasps)
     if not grasps:  # blocked when candidates were sampled and each met something; else none fits the hand
-        return no_grasp("no grasp candidates on the mesh", blocked=bool(checked))
+        return no_grasp("no grasp candidates on the mesh" if checked
+                        else f"no grasp candidates on the mesh ({fits_no_hand(mesh_world, validator.gripper)})",
+                        blocked=bool(checked))
     out.grasp_results = list(results)
     valid = sorted(results.valid, key=lambda r: -r.grasp.score)
     if not valid and run_config.physics_fallback:
@@ -694,6 +697,17 @@ FREE_HAND_RISE = 0.1
 #: approach and closing axes (either way along the closing) is like it
 LIKE_FAILED_M = 0.02
 LIKE_FAILED_RAD = np.deg2rad(25.0)
+
+
+def fits_no_hand(mesh_world, gripper) -> str:
+    """Why no grasp fits: how the object lies (its height, and the smallest rectangle about its
+    footprint) beside the hand's opening -- a cracker box lying flat is 7 cm high and 16 x 21 cm
+    across, and the hand opens 8.9 cm."""
+    v = np.asarray(mesh_world.vertices, float)
+    (_, _), (a, b), _ = cv2.minAreaRect(np.ascontiguousarray(v[:, :2], np.float32))
+    w, l = sorted((float(a), float(b)))
+    return (f"none fits the hand: it stands {100 * np.ptp(v[:, 2]):.1f} cm high and {100 * w:.1f} x {100 * l:.1f} cm "
+            f"across; the hand opens {100 * gripper.opening(gripper.open_drive):.1f} cm")
 
 
 def grasp_in_object(T_world_tcp: np.ndarray, mesh_world) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
 
 from app.pick import physics_fallback
 from grasping.grasp import Grasp
@@ -190,3 +192,16 @@ def test_a_grasp_is_like_a_failed_one_near_it_with_the_same_axes_either_way_alon
     tilted[:3, :3] = Rotation.from_euler("x", 40, degrees=True).as_matrix() @ tilted[:3, :3]
     assert not like_failed(grasp_in_object(tilted, moved), failed)  # another approach
     assert not like_failed(grasp_in_object(top_down([0.53, -0.22, 0.79], 0.3), moved), [])
+
+
+def test_why_no_grasp_fits_names_how_the_object_lies_and_the_hands_opening():
+    from app.pick import fits_no_hand
+    from grasping.gripper import GripperModel
+    from robot.arm import load_robot_spec
+    box = trimesh.creation.box([0.213, 0.164, 0.071])  # the dev set's cracker box lying flat
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", 0.6).as_matrix()  # turned on the table: the footprint's own rectangle
+    T[:3, 3] = [0.4, 0.0, 0.75 + 0.0355]
+    box.apply_transform(T)
+    note = fits_no_hand(box, GripperModel(load_robot_spec("xarm6")))
+    assert note == "none fits the hand: it stands 7.1 cm high and 16.4 x 21.3 cm across; the hand opens 8.9 cm"
