@@ -707,7 +707,7 @@ def fits_no_hand(mesh_world, gripper) -> str:
     (_, _), (a, b), _ = cv2.minAreaRect(np.ascontiguousarray(v[:, :2], np.float32))
     w, l = sorted((float(a), float(b)))
     return (f"none fits the hand: it stands {100 * np.ptp(v[:, 2]):.1f} cm high and {100 * w:.1f} x {100 * l:.1f} cm "
-            f"across; the hand opens {100 * gripper.opening(gripper.open_drive):.1f} cm")
+            f"across; the hand opens {100 * gripper.max_opening:.1f} cm")
 
 
 def grasp_in_object(T_world_tcp: np.ndarray, mesh_world) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

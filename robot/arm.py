@@ -248,13 +248,18 @@ class Arm:
             q = np.clip(q + dq, self.lower, self.upper)
         return q, pe, re
 
+def base_pose(config, spec: RobotSpec, table_height: float) -> np.ndarray:
+    """(4, 4) world pose of the base of ``config.robot`` (``spec``) mounted on the table top."""
+    rc = config.robot
+    return pose_to_matrix([rc.base_position[0], rc.base_position[1], table_height + spec.mount_height],
+                          Rotation.from_euler("z", rc.base_yaw).as_quat())
+
+
 def mount_arm(client, config, table_height: float) -> Arm:
     """The robot of ``config.robot`` mounted on the table top, as the world and the twin mount it."""
     spec = load_robot_spec(config.robot.name)
     rc = config.robot
-    T_base = pose_to_matrix([rc.base_position[0], rc.base_position[1], table_height + spec.mount_height],
-                            Rotation.from_euler("z", rc.base_yaw).as_quat())
-    arm = Arm(client, spec, T_base)
+    arm = Arm(client, spec, base_pose(config, spec, table_height))
     set_pad_friction(arm, rc.pad_friction, rc.pad_spinning_friction)
     return arm
 

@@ -59,7 +59,7 @@ from robot.planning import (PlanningProblem, PlanResult, Trajectory, check_traje
 DENSE_ATTEMPTS = 3
 
 
-def _finite_limits(model: RobotCollisionModel) -> tuple[np.ndarray, np.ndarray]:
+def finite_limits(model: RobotCollisionModel) -> tuple[np.ndarray, np.ndarray]:
     """The model's joint limits (rad), continuous joints (±inf) sampled in [-pi, pi]."""
     lo, hi = model.lower.astype(float), model.upper.astype(float)
     return np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
@@ -99,7 +99,7 @@ def problem_for(model: RobotCollisionModel, planning_config, *, dense: bool = Fa
         model.tcp_step_count(a, b, ee_step)``.
     """
     joint_step, ee_step = _steps(planning_config, dense, refine)
-    lower, upper = _finite_limits(model)
+    lower, upper = finite_limits(model)
 
     def edge_extra(a: np.ndarray, b: np.ndarray) -> int:
         return model.tcp_step_count(a, b, ee_step)
@@ -169,7 +169,7 @@ def dense_check(model: RobotCollisionModel, traj: Trajectory, planning_config, c
     if model.attached is not None and model.attached in check_scene:
         raise ValueError(f"the check scene holds {model.attached!r}, which the model carries: "
                          "remove it from the check scene while it is attached")
-    lower, upper = _finite_limits(model)
+    lower, upper = finite_limits(model)
     samples_only = PlanningProblem(lower, upper, lambda q: True, max_step=np.inf)
     issues = check_trajectory(traj, samples_only, vel_limits, acc_limits)
     if any(s.startswith("inconsistent shapes") or s.startswith("non-finite") for s in issues):

@@ -18,9 +18,10 @@ import time
 
 import numpy as np
 
-from robot.arm import load_robot_spec, top_down
+from robot.arm import base_pose, load_robot_spec, top_down
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.ik import BatchIK
+from robot.motion import finite_limits
 from robot.scene import build_static_scene
 
 #: collision checks and IK solves (of 8 targets, 80 iterations) per repeat
@@ -34,15 +35,11 @@ def reference_ms(config, repeats: int = 3) -> float:
         raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
     spec = load_robot_spec(config.robot.name)
     scene = build_static_scene(config.world)
-    T_base = np.eye(4)
-    c, s = np.cos(config.robot.base_yaw), np.sin(config.robot.base_yaw)
-    T_base[:2, :2] = [[c, -s], [s, c]]
-    T_base[:3, 3] = [*config.robot.base_position, scene.table_height]
-    model = RobotCollisionModel(spec, T_base, CollisionScene.from_static_scene(scene))
+    model = RobotCollisionModel(spec, base_pose(config, spec, scene.table_height),
+                                CollisionScene.from_static_scene(scene))
     ik = BatchIK(model.kinematics, spec)
     rng = np.random.default_rng(0)
-    lo = np.where(np.isfinite(model.lower), model.lower, -np.pi)
-    hi = np.where(np.isfinite(model.upper), model.upper, np.pi)
+    lo, hi = finite_limits(model)
     Q = rng.uniform(lo, hi, (CHECKS, len(lo)))
     w = config.world
     targets = np.array([top_down([rng.uniform(*w.workspace_x), rng.uniform(*w.workspace_y),
