@@ -35,7 +35,8 @@ along its closing axis, it tips over its bottom edge. Its points turned +90 deg 
 scored as above where they would lie (within ``TOPPLED_GAP`` of the walls, not ``gap``: it tips
 over inside the bin, it is not lowered past the rim lying), and the hand's way must clear the
 map; a lying chips can or cracker box leaves the bin's volume to the next objects that a standing
-one fills above the rim.
+one fills above the rim. It must be borne where it is let go standing as well as where it lies
+(else it costs as tipping: taken only where nothing else fits).
 """
 from __future__ import annotations
 
@@ -378,7 +379,9 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                     rest_t = np.where(shifted <= rest + 0.005, rest_t, np.inf)
             steady_t = _supported(lying.shape, win_t, H_t, tc, rest_t, pt[:, :2].mean(0) / bmap.cell,
                                   margin=SUPPORT_MARGIN / bmap.cell)
-            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t))
+            # it is let go standing before the push: it must stand steady there too (a chips can let go
+            # on the pile's edge tipped its own way as the hand opened, and the push sent it over the wall)
+            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t & steady))
         for topple, pts, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of

@@ -206,6 +206,29 @@ def test_a_tall_can_is_offered_pushed_over_and_lies_inside_the_bin(scene):
     assert max(np.ptp(lying[:, 0]), np.ptp(lying[:, 1])) == pytest.approx(h, abs=0.004)
 
 
+def test_a_can_that_would_not_stand_steady_where_it_is_let_go_is_not_pushed_over_there(scene, monkeypatch):
+    """Pushed over, the can is first let go standing: where it would not stand steady there (on a
+    pile's edge, tipping its own way as the hand opens), its pushed-over poses cost as tipping,
+    however well it would lie. Here no cell lets it stand steady (``_supported`` says so for its
+    standing profile, the first of each yaw's two calls; the lying one is asked as before)."""
+    import app.place
+    pts, T = _held_can(scene)
+    kw = dict(yaws=YAWS, clearance=0.03, topple_above=0.03)
+    poses, _ = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), **kw)
+    assert poses[0].push is not None and poses[0].cost < app.place.TIPPING_COST
+    real, calls = app.place._supported, []
+
+    def standing_never_steady(*a, **k):
+        calls.append(1)
+        steady = real(*a, **k)
+        return np.zeros_like(steady) if len(calls) % 2 == 1 else steady
+    monkeypatch.setattr(app.place, "_supported", standing_never_steady)
+    poses, info = place_poses(scene, bin_map(scene, []), T, pts, np.zeros((0, 3)), **kw)
+    pushed = [p for p in poses if p.push is not None]
+    assert pushed and info["pushed"] == len(pushed)
+    assert min(p.cost for p in pushed) >= app.place.TIPPING_COST
+
+
 def test_pushed_over_an_object_may_lie_nearer_the_walls_than_it_could_be_lowered(scene, monkeypatch):
     """A 25 x 5.5 cm slab standing 19 cm tall (a power drill's footprint) fits the bin only along
     its length; pushed over across it, standing and lying it spans 24.5 cm of the bin's 28 cm width:
