@@ -270,6 +270,9 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
         if valid.any():
             best = idx[np.argmax(valid)]
             return Q[best], "", batch[best]
+    if not cands:
+        return None, ("no room in the bin: its footprint fits nowhere the twin's map of the bin leaves free, "
+                      f"at any of {len(yaws)} turns of the hand"), None
     if not n_ik:
         return None, f"no IK solution over the bin for any of {len(cands)} hand poses", None
     return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached", None

@@ -205,3 +205,21 @@ def test_why_no_grasp_fits_names_how_the_object_lies_and_the_hands_opening():
     box.apply_transform(T)
     note = fits_no_hand(box, GripperModel(load_robot_spec("xarm6")))
     assert note == "none fits the hand: it stands 7.1 cm high and 16.4 x 21.3 cm across; the hand opens 8.9 cm"
+
+
+def test_where_the_bins_map_has_room_nowhere_the_reason_says_so(monkeypatch):
+    """No place pose at all (the carried footprint fits nowhere the map leaves free: a hammer
+    after three objects) is no failed IK: the reason names the room and the turns tried."""
+    from types import SimpleNamespace
+    import app.pick
+    from app.config import load_config
+    from app.pick import place_configuration
+    monkeypatch.setattr(app.pick, "heightmap_candidates", lambda *a, **kw: [])
+    twin = SimpleNamespace(body_pose=lambda n: np.eye(4), collision_mesh=lambda n: None)
+    planner = SimpleNamespace(scene=lambda twin, exclude, margin: None)
+    validator = SimpleNamespace(config=None)
+    rc = load_config(None, []).run
+    q, reason, pose = place_configuration(planner, validator, twin, T_world_tcp_grasp=np.eye(4), target="obj_000",
+                                          q_seed=np.zeros(6), drive=0.0, run_config=rc)
+    assert q is None and pose is None
+    assert reason.startswith("no room in the bin") and f"{2 * rc.place_yaws} turns" in reason, reason
