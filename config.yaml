@@ -392,7 +392,7 @@ run:
   path_blend_rad: 0.01            # rad, corners of the validated approach and lift paths are blended by at most this (0: rest at every state)
   carry_margin: 0.02              # m, clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)
   place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
-  place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)
+  place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them); where nothing fits so, 5 mm (the descent stops short of the walls and lets it go higher)
   place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
   follow_bin_view: true           # with the camera over the bin: the twin's bodies in the bin are lowered to what it sees under them before each attempt, and place_observed's height map is what it sees of the whole bin (false: what the main camera sees of it)
   place_observed: true            # heightmap: where the last frame sees into the bin, the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled); the camera over the bin's frame with follow_bin_view, else the main camera's (about 60 % of the bin)
@@ -418,6 +418,7 @@ run:
   push_distance: 0.08            # m, where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)
   big_first_by: volume          # what biggest means for big_first_gap: volume: the bounding box's; footprint: its two largest extents' product (the area it covers lying flat)
   big_first_gap: 0.03            # m, targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)
+  long_first: true               # a target whose footprint is longer than the bin is wide (less run.place_wall_gap at each wall) fits in it only along its length: it is taken before the others, however near its neighbours, before they break up that length (false: by big_first_gap alone)
   drop_mass_factor: 3.0          # after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)
   drag_press: 0.01               # m, where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)
   max_pushes: 3                  # pushes (or drags) per object at most: one may not bring it far enough

@@ -16,7 +16,9 @@
    grasp attempts that moved the robot (a push is none), not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
    above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); of
-   those clear of every neighbour by ``run.big_first_gap``, the biggest first (bin packing: large
+   those, one longer than the bin is wide (``run.long_first``: a hammer, fitting only along the
+   bin, found no room once three others had broken up its length) first, then of those clear of
+   every neighbour by ``run.big_first_gap``, the biggest first (bin packing: large
    ones fill the floor), then the rest, most free-standing first (largest horizontal gap to its
    nearest neighbour). A failed object
    waits while others are tried; one whose push toward the middle had no room for its whole
@@ -91,6 +93,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal
 
+import cv2
 import numpy as np
 
 from app.beside_bin import object_bounds, perceive_beside_bin
@@ -134,7 +137,7 @@ class RunConfig:
     path_blend_rad: float = field(default=0.01, metadata=spec("rad", 0.0, 0.2, "corners of the validated approach and lift paths are blended by at most this (0: rest at every state)"))
     carry_margin: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)"))
     place_clearance: float = field(default=0.03, metadata=spec("m", 0.0, 0.5, "the carried object's lowest point above the bin's rim at release"))
-    place_wall_gap: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them)"))
+    place_wall_gap: float = field(default=0.02, metadata=spec("m", 0.0, 0.2, "the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them); where nothing fits so, 5 mm (the descent stops short of the walls and lets it go higher)"))
     place_planner: Literal["heightmap", "centre"] = field(default="heightmap", metadata=spec(doc="where a carried object goes in the bin: heightmap: deepest first, then into a corner, over the twin's height map of the bin (app.place); centre: the middle first, then the sides and corners, over the rim"))
     follow_bin_view: bool = field(default=True, metadata=spec(doc="with the camera over the bin: the twin's bodies in the bin are lowered to what it sees under them before each attempt, and place_observed's height map is what it sees of the whole bin (false: what the main camera sees of it)"))
     place_observed: bool = field(default=True, metadata=spec(doc="heightmap: where the last frame sees into the bin, the height map is what it sees there rather than the twin's bodies (let go and dropped straight down, they stand higher than what settled); the camera over the bin's frame with run.follow_bin_view, else the main camera's (about 60 % of the bin)"))
@@ -160,6 +163,7 @@ class RunConfig:
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
     big_first_by: Literal["volume", "footprint"] = field(default="volume", metadata=spec(doc="what biggest means for big_first_gap: volume: the bounding box's; footprint: its two largest extents' product (the area it covers lying flat)"))
     big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
+    long_first: bool = field(default=True, metadata=spec(doc="a target whose footprint is longer than the bin is wide (less run.place_wall_gap at each wall) fits in it only along its length: it is taken before the others, however near its neighbours, before they break up that length (false: by big_first_gap alone)"))
     drop_mass_factor: float = field(default=3.0, metadata=spec("", 1.0, 100.0, "after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)"))
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
     max_pushes: int = field(default=3, metadata=spec("", 0, 10, "pushes (or drags) per object at most: one may not bring it far enough"))
@@ -560,6 +564,8 @@ class Runner:
             # free-standing objects first: grasps meet fewer neighbours, and taking them frees space;
             # of those clear of every neighbour by run.big_first_gap, the biggest first (they fill
             # the bin's floor, lying, before the small ones that fit in the gaps and on top)
+            if self.rc.long_first and self._footprint_length(t.object_id) > self._bin_width():
+                return (False, t.waiting, self._blocked(t.object_id), False, -np.inf)
             gap = self._clearance(t.object_id)
             if self.rc.big_first_gap > 0 and gap >= self.rc.big_first_gap:
                 e = np.sort(self.perceived[t.object_id].registered.mesh.extents)
@@ -567,6 +573,16 @@ class Runner:
                 return (False, t.waiting, self._blocked(t.object_id), False, -size)
             return (False, t.waiting, self._blocked(t.object_id), True, -round(gap, 2))
         return sorted(out, key=key)
+
+    def _footprint_length(self, oid: str) -> float:
+        """The long side (m) of the smallest rectangle around the registered mesh's footprint: in the
+        bin it keeps the hand's turn of its grasp, lying as it lies on the table."""
+        v = np.asarray(self.perceived[oid].registered.mesh.vertices, np.float32)[:, :2]
+        return float(max(cv2.minAreaRect(np.ascontiguousarray(v))[1]))
+
+    def _bin_width(self) -> float:
+        """The bin's inner width (its short side, m) less run.place_wall_gap at each wall."""
+        return float(min(self.twin.scene.bin_inner_extents[:2])) - 2 * self.rc.place_wall_gap
 
     def _clearance(self, oid: str) -> float:
         """Horizontal gap (m) between this body's bounding box and the nearest other body's."""

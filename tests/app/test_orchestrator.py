@@ -695,9 +695,40 @@ def test_of_the_objects_clear_of_their_neighbours_the_biggest_is_taken_first():
     r.perceived = {n: SimpleNamespace(registered=SimpleNamespace(mesh=SimpleNamespace(extents=np.array(e))))
                    for n, e in sizes.items()}
     r._blocked, r._clearance = (lambda oid: False), (lambda oid: gaps[oid])
+    r._footprint_length, r._bin_width = (lambda oid: 0.1), (lambda: 0.24)  # none longer than the bin is wide
     assert [t.object_id for t in r.candidates()] == ["big", "mid", "small", "boxed"]
     r.rc = RunConfig(big_first_gap=0.0)
     assert [t.object_id for t in r.candidates()] == ["small", "mid", "big", "boxed"]
+
+
+def test_an_object_longer_than_the_bin_is_wide_is_taken_first():
+    """A hammer (33 x 13 cm lying, turned 30 deg on the table) fits the 40 x 28 cm bin only along its
+    length (24 cm across, less the wall gaps): it goes first, however near its neighbours, before
+    a bigger box and a free-standing can take up that length; with run.long_first off, last."""
+    from types import SimpleNamespace
+    import trimesh
+    from app.config import Config
+    from app.orchestrator import RunConfig, Runner, Track
+    from robot.scene import build_static_scene
+
+    def mesh(extents, yaw=0.0):
+        m = trimesh.creation.box(extents)
+        m.apply_transform(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]))
+        return m.apply_translation([0.4, 0.0, 0.8])
+    meshes = {"hammer": mesh((0.334, 0.129, 0.034), np.deg2rad(30)), "box": mesh((0.21, 0.16, 0.07)),
+              "can": mesh((0.1, 0.1, 0.14))}
+    gaps = {"hammer": 0.01, "box": 0.05, "can": 0.2}
+    r = object.__new__(Runner)
+    r.rc, r.sequence, r.attempted = RunConfig(), 0, set()
+    r.tracks = [Track(i, np.zeros(2), object_id=n) for i, n in enumerate(meshes)]
+    r.perceived = {n: SimpleNamespace(registered=SimpleNamespace(mesh=m)) for n, m in meshes.items()}
+    r.twin = SimpleNamespace(scene=build_static_scene(Config().world))
+    r._blocked, r._clearance = (lambda oid: False), (lambda oid: gaps[oid])
+    assert r._footprint_length("hammer") == pytest.approx(0.334, abs=1e-3)  # turned, not its box along x, y
+    assert r._bin_width() == pytest.approx(0.28 - 2 * r.rc.place_wall_gap)
+    assert [t.object_id for t in r.candidates()] == ["hammer", "box", "can"]
+    r.rc = RunConfig(long_first=False)
+    assert [t.object_id for t in r.candidates()] == ["box", "can", "hammer"]
 
 
 def test_an_object_whose_push_waits_is_tried_after_the_others():
@@ -714,6 +745,7 @@ def test_an_object_whose_push_waits_is_tried_after_the_others():
                    for o, s in size.items()}
     r._clearance = lambda oid: 1.0  # all free-standing: the biggest first
     r._blocked = lambda oid: False
+    r.rc = RunConfig(long_first=False)
     assert [t.id for t in r.candidates()] == [0, 2, 1]
     tracks[0].waiting = True
     assert [t.id for t in r.candidates()] == [2, 1, 0]
