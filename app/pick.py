@@ -60,7 +60,7 @@ from scipy.spatial.transform import Rotation
 
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
-from app.place import MAP_REACH, PlacePose, bin_map, place_poses, surface_points
+from app.place import MAP_REACH, PlacePose, aligned_yaws, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, GripperState, gripper_state, hand_load, path_trajectory
 from robot.motion import plan_motion
@@ -238,8 +238,9 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
                         margin: float | None = None) -> tuple[np.ndarray | None, str, PlacePose | None]:
     """An IK'd, collision-free configuration holding the carried mesh over the bin.
 
-    Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical, over the
-    bin where ``run.place_planner`` puts it: ``heightmap`` (:func:`heightmap_candidates`) where the
+    Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical (``2 x
+    run.place_yaws`` evenly spaced, and the four that set the carried footprint square to the bin's
+    walls: :func:`app.place.aligned_yaws`), over the bin where ``run.place_planner`` puts it: ``heightmap`` (:func:`heightmap_candidates`) where the
     object comes to rest deepest in the twin's height map of the bin, then nearest a corner;
     ``centre`` (:func:`centred_candidates`) the middle first, then the sides and corners. The
     footprint keeps ``place_wall_gap`` inside the walls. They are IK'd and checked (with the object
@@ -247,6 +248,8 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     Returns (q or None, reason, the place pose or None).
     """
     yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
+    # and the turns that set the carried footprint square to the walls (a long one fits only so)
+    yaws = np.r_[yaws, aligned_yaws(_carried_points(twin, target), twin.scene.T_world_bin)]
     if run_config.place_planner == "heightmap":
         cands = heightmap_candidates(twin, validator, T_world_tcp_grasp, target, yaws, run_config)
     else:
@@ -318,6 +321,10 @@ def centred_candidates(twin, T_world_tcp_grasp, target: str, yaws, run_config) -
     return [PlacePose(cands[k], costs[k]) for k in np.argsort(costs, kind="stable")]
 
 
+#: m, where nothing fits ``run.place_wall_gap`` inside the walls, the footprint is tried this near them
+TIGHT_WALL_GAP = 0.005
+
+
 @lru_cache(maxsize=8)
 def _open_hand_points(gripper) -> np.ndarray:
     """Points on the open hand (TCP frame), once per gripper model (held, so never confused with
@@ -341,15 +348,23 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
         lo, hi = mesh.bounds[:, :2]
         if np.linalg.norm(np.clip(centre, lo, hi) - centre) <= radius:  # only what stands near the bin
             meshes.append(mesh)
-    bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=run_config.place_wall_gap,
-                   observed=twin.bin_view if run_config.place_observed else None)
     hand = _open_hand_points(validator.gripper)
     carried = surface_points(twin.collision_mesh(target).copy().apply_transform(twin.body_pose(target)))
-    poses, _ = place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
+
+    def poses_at(gap: float) -> list[PlacePose]:
+        bmap = bin_map(scene, meshes, cell=run_config.place_cell, gap=gap,
+                       observed=twin.bin_view if run_config.place_observed else None)
+        return place_poses(scene, bmap, T_world_tcp_grasp, carried, hand, yaws=yaws,
                            clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight,
                            robot_xy=twin.arm.T_world_base[:2, 3] if run_config.place_from_back else None,
                            topple_above=run_config.topple_above if run_config.topple_above > 0 else None,
-                           top_weight=run_config.place_top_weight, centre_limit=run_config.place_centre_limit)
+                           top_weight=run_config.place_top_weight, centre_limit=run_config.place_centre_limit)[0]
+    poses = poses_at(run_config.place_wall_gap)
+    if not poses and run_config.place_wall_gap > TIGHT_WALL_GAP:
+        # nothing fits that far from the walls: a long object's perceived mesh may be longer than
+        # the object (a 33 cm hammer seen 38 cm long, of the 36 cm the gaps leave); nearer the
+        # walls, the descent stops where it would meet them and the object is let go higher
+        poses = poses_at(TIGHT_WALL_GAP)
     return poses
 
 

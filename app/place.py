@@ -42,6 +42,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
@@ -255,6 +256,18 @@ class PlacePose:
         T[:3, :3] = Rotation.from_rotvec(np.pi / 2 * self.axis).as_matrix()
         T[:3, 3] = pivot - T[:3, :3] @ pivot
         return T @ T_world_obj
+
+
+def aligned_yaws(carried_world: np.ndarray, T_world_bin: np.ndarray) -> np.ndarray:
+    """(4,) turns of the hand about the vertical (rad, in [-pi, pi)) that set the smallest rectangle
+    around the carried points' footprint (``carried_world`` (n, 3), at the grasp) square to the
+    bin's walls, a quarter turn apart: a hammer 33 cm long fits the 36 cm the wall gaps leave it only
+    along the bin within a few degrees, which turns 22.5 deg apart miss by up to 11 (it found no
+    room in the empty bin)."""
+    (_, _), (_, _), angle = cv2.minAreaRect(np.ascontiguousarray(np.asarray(carried_world)[:, :2], np.float32))
+    bin_yaw = float(np.arctan2(T_world_bin[1, 0], T_world_bin[0, 0]))
+    yaws = bin_yaw - np.deg2rad(angle) + np.pi / 2 * np.arange(4)
+    return (yaws + np.pi) % (2 * np.pi) - np.pi
 
 
 def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:

@@ -215,11 +215,47 @@ def test_where_the_bins_map_has_room_nowhere_the_reason_says_so(monkeypatch):
     from app.config import load_config
     from app.pick import place_configuration
     monkeypatch.setattr(app.pick, "heightmap_candidates", lambda *a, **kw: [])
-    twin = SimpleNamespace(body_pose=lambda n: np.eye(4), collision_mesh=lambda n: None)
+    monkeypatch.setattr(app.pick, "_carried_points", lambda twin, target: np.random.default_rng(0).random((50, 3)))
+    twin = SimpleNamespace(body_pose=lambda n: np.eye(4), collision_mesh=lambda n: None,
+                           scene=SimpleNamespace(T_world_bin=np.eye(4)))
     planner = SimpleNamespace(scene=lambda twin, exclude, margin: None)
     validator = SimpleNamespace(config=None)
     rc = load_config(None, []).run
     q, reason, pose = place_configuration(planner, validator, twin, T_world_tcp_grasp=np.eye(4), target="obj_000",
                                           q_seed=np.zeros(6), drive=0.0, run_config=rc)
     assert q is None and pose is None
-    assert reason.startswith("no room in the bin") and f"{2 * rc.place_yaws} turns" in reason, reason
+    assert reason.startswith("no room in the bin") and f"{2 * rc.place_yaws + 4} turns" in reason, reason
+
+
+def test_where_nothing_fits_the_wall_gap_the_footprint_goes_nearer_the_walls(monkeypatch):
+    """A 37 x 12 cm slab (a 33 cm hammer as its completion saw it: 38 cm) fits nowhere in the empty
+    40 x 28 cm bin 2 cm inside the walls (36 cm, on the map's 1.5 cm cells less): it is placed
+    nearer them, along the bin; a 33 cm one still keeps the 2 cm."""
+    from types import SimpleNamespace
+    import trimesh
+    import app.pick
+    from app.config import Config
+    from app.pick import TIGHT_WALL_GAP, heightmap_candidates
+    from robot.scene import build_static_scene
+    monkeypatch.setattr(app.pick, "_open_hand_points", lambda gripper: np.zeros((0, 3)))
+    config = Config()
+    scene = build_static_scene(config.world)
+    yaws = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+    half = scene.bin_inner_extents[:2] / 2
+    for length, gap in ((0.37, TIGHT_WALL_GAP), (0.33, config.run.place_wall_gap)):
+        slab = trimesh.creation.box([length, 0.12, 0.03])
+        T_body = np.eye(4)
+        T_body[:3, 3] = [0.45, 0.0, scene.table_height + 0.015]
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        T[:3, 3] = [0.45, 0.0, scene.table_height + 0.02]
+        twin = SimpleNamespace(scene=scene, names=["obj_000"], collision_mesh=lambda n: slab,
+                               body_pose=lambda n: T_body, bin_view=None, arm=SimpleNamespace(T_world_base=np.eye(4)))
+        poses = heightmap_candidates(twin, SimpleNamespace(gripper=None), T, "obj_000", yaws, config.run)
+        assert poses, length
+        v = (poses[0].T_world_tcp @ np.linalg.inv(T) @ T_body @ np.c_[slab.vertices, np.ones(8)].T).T[:, :3]
+        local = (np.linalg.inv(scene.T_world_bin) @ np.c_[v, np.ones(8)].T).T[:, :2]
+        room = half - np.abs(local).max(0)
+        assert room.min() >= gap - 0.001 and np.ptp(local[:, 0]) == pytest.approx(length, abs=0.002), (length, room)
+        if length > 0.36:
+            assert room[0] < config.run.place_wall_gap - 0.002  # nearer the end walls than the gap

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from app.place import TOPPLED_GAP, bin_map, place_poses, surface_points
+from app.place import TOPPLED_GAP, aligned_yaws, bin_map, place_poses, surface_points
 from robot.scene import build_static_scene
 
 YAWS = np.linspace(-np.pi, np.pi, 16, endpoint=False)
@@ -381,3 +381,31 @@ def test_the_gathered_rest_and_support_equal_the_cell_by_cell_ones():
     assert 0 < steady[window].sum() < steady[window].size  # both verdicts occur
     _, empty = _lifted(grid, np.zeros((0, 2), int), np.zeros(0), np.inf, window)
     assert np.all(_rest(grid.shape, win, empty) == -np.inf)
+
+
+def test_a_long_object_fits_the_bin_only_turned_square_to_its_walls(scene):
+    """A 36 x 12 cm slab (a hammer's length and head; the bin's 40 x 28 cm less the 2 cm wall gaps
+    leave 36 x 24) held with its length 11.25 deg off the bin's: every turn of 16 evenly spaced
+    leaves it 11.25 deg off, and it fits neither along nor across the diagonal; the turns of
+    :func:`aligned_yaws` set it square, and it fits along the bin."""
+    from scipy.spatial.transform import Rotation
+    box, T = _held_box(scene, (0.36, 0.12, 0.03), depth=0.01)
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", np.deg2rad(11.25)).as_matrix()
+    pivot = np.eye(4)
+    pivot[:3, 3] = T[:3, 3]
+    move = pivot @ turn @ np.linalg.inv(pivot)  # about the TCP's vertical
+    box.apply_transform(move)
+    T = move @ T
+    pts, kw = surface_points(box), dict(clearance=0.03)
+    bmap = bin_map(scene, [], gap=0.02)
+    assert place_poses(scene, bmap, T, pts, np.zeros((0, 3)), yaws=YAWS, **kw)[0] == []
+    aligned = aligned_yaws(pts, scene.T_world_bin)
+    bin_yaw = np.arctan2(scene.T_world_bin[1, 0], scene.T_world_bin[0, 0])
+    off = (aligned - bin_yaw + np.deg2rad(11.25)) % (np.pi / 2)
+    assert np.all(np.minimum(off, np.pi / 2 - off) < 1e-3)  # each undoes the 11.25 deg, a quarter turn apart
+    assert np.all((aligned >= -np.pi) & (aligned < np.pi)) and np.ptp(np.sort(aligned)) > np.pi
+    poses, _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), yaws=np.r_[YAWS, aligned], **kw)
+    assert poses
+    fp = _footprint(scene, poses[0], T, box)
+    assert np.ptp(fp[:, 0]) == pytest.approx(0.36, abs=0.002)  # along the bin's length
