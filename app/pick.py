@@ -60,6 +60,7 @@ from scipy.spatial.transform import Rotation
 
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
+from app.beside_bin import beside_bin_bounds
 from app.place import MAP_REACH, PlacePose, aligned_yaws, bin_map, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, GripperState, gripper_state, hand_load, path_trajectory
@@ -754,6 +755,23 @@ PUSH_EDGE = 0.04
 PUSH_WAITS = "push waits"
 
 
+def push_ends_seen(config, scene, xy) -> bool:
+    """Whether an object pushed to ``xy`` (its body's world x, y) lies where a camera looks for
+    objects: the workspace grown by :data:`PUSH_EDGE` (the main camera), or, with the camera over
+    the bin looking ``camera.bin_camera.beside`` beside it, the table there (an object fallen
+    against the bin's outside, its grasps meeting the wall, is pushed along it, away from it)."""
+    w = config.world
+    x, y = np.asarray(xy, float)[:2]
+    if (w.workspace_x[0] - PUSH_EDGE <= x <= w.workspace_x[1] + PUSH_EDGE
+            and w.workspace_y[0] - PUSH_EDGE <= y <= w.workspace_y[1] + PUSH_EDGE):
+        return True
+    bc = config.camera.bin_camera
+    if not (bc.enabled and bc.beside > 0):
+        return False
+    lo, hi = beside_bin_bounds(config, scene)[:, :2]
+    return bool(lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1])
+
+
 @dataclass
 class PushPlan:
     """A push of an object along the table: the closed hand's TCP at the start (4, 4, world; the
@@ -870,16 +888,13 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
     q0 = world.arm.q()
     env, full, _ = validator.scenes(twin, target)  # without and with the target, grown by the validation margin
     whys, best = {}, None
-    w = twin.config.world
     neighbours = set()  # the twin's bodies where a whole push would put the object
     for p, full_length in plans:
         kind = "drag" if p.drag else "push"
         T_body = twin.body_pose(target).copy()
         T_body[:3, 3] += p.shift
-        x, y = T_body[:2, 3]
-        if not (w.workspace_x[0] - PUSH_EDGE <= x <= w.workspace_x[1] + PUSH_EDGE
-                and w.workspace_y[0] - PUSH_EDGE <= y <= w.workspace_y[1] + PUSH_EDGE):
-            whys.setdefault(f"{kind}: it would leave the workspace", None)  # where perception looks
+        if not push_ends_seen(twin.config, twin.scene, T_body[:2, 3]):
+            whys.setdefault(f"{kind}: it would leave what the cameras look at", None)
             continue
         blocking = twin.meets(target, T_body)
         if full_length:

@@ -259,3 +259,27 @@ def test_where_nothing_fits_the_wall_gap_the_footprint_goes_nearer_the_walls(mon
         assert room.min() >= gap - 0.001 and np.ptp(local[:, 0]) == pytest.approx(length, abs=0.002), (length, room)
         if length > 0.36:
             assert room[0] < config.run.place_wall_gap - 0.002  # nearer the end walls than the gap
+
+
+def test_a_push_may_end_where_a_camera_looks_the_workspace_or_beside_the_bin():
+    """The workspace (grown by PUSH_EDGE) is seen by the main camera; the table beside the bin by
+    the camera over it, while it looks there: a push may end in either, nowhere else."""
+    from app.beside_bin import beside_bin_bounds
+    from app.config import load_config
+    from app.pick import PUSH_EDGE, push_ends_seen
+    from robot.scene import build_static_scene
+    config = load_config(None, [])
+    scene = build_static_scene(config.world)
+    w = config.world
+    (lo, hi) = beside_bin_bounds(config, scene)[:, :2]
+    bin_xy = scene.T_world_bin[:2, 3]
+    beside = (hi[0] - 0.12, bin_xy[1])  # beside the bin's +x wall (a mustard fell there), outside the workspace
+    assert not (w.workspace_y[0] - PUSH_EDGE <= beside[1] <= w.workspace_y[1] + PUSH_EDGE
+                and w.workspace_x[0] - PUSH_EDGE <= beside[0] <= w.workspace_x[1] + PUSH_EDGE)
+    assert push_ends_seen(config, scene, (np.mean(w.workspace_x), np.mean(w.workspace_y)))
+    assert push_ends_seen(config, scene, (w.workspace_x[1] + PUSH_EDGE - 0.005, np.mean(w.workspace_y)))
+    assert push_ends_seen(config, scene, beside)
+    assert not push_ends_seen(config, scene, (hi[0] + 0.05, hi[1] + 0.05))  # beyond both
+    assert not push_ends_seen(config, scene, (w.workspace_x[1] + 0.1, w.workspace_y[0] - 0.1))
+    off = load_config(None, ["camera.bin_camera.beside=0"])
+    assert not push_ends_seen(off, scene, beside)
