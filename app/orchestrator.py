@@ -16,10 +16,9 @@
    grasp attempts that moved the robot (a push is none), not yet attempted on its current perception *in the current
    scene*, and not *blocked* (another body rests on it: overlapping footprints, its bottom at or
    above this one's top less 1 cm), and not lying in the bin already (:func:`lying_in_bin`); of
-   those, one longer than the bin is wide (``run.long_first``: a hammer, fitting only along the
-   bin, found no room once three others had broken up its length) first, then of those clear of
-   every neighbour by ``run.big_first_gap``, the biggest first (bin packing: large
-   ones fill the floor), then the rest, most free-standing first (largest horizontal gap to its
+   those clear of every neighbour by ``run.big_first_gap``, one longer than the bin is wide first
+   (``run.long_first``: it fits only along the bin's length, which others break up), then the
+   biggest (bin packing: large ones fill the floor), then the rest, most free-standing first (largest horizontal gap to its
    nearest neighbour). A failed object
    waits while others are tried; one whose push toward the middle had no room for its whole
    length (a neighbour where it would go) and was left undone goes after all the others
@@ -163,7 +162,7 @@ class RunConfig:
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
     big_first_by: Literal["volume", "footprint"] = field(default="volume", metadata=spec(doc="what biggest means for big_first_gap: volume: the bounding box's; footprint: its two largest extents' product (the area it covers lying flat)"))
     big_first_gap: float = field(default=0.03, metadata=spec("m", 0.0, 1.0, "targets clear of every neighbour by at least this are taken biggest first (bounding box volume: they fill the bin's floor before the small ones), before the rest, most free-standing first (0: all most free-standing first)"))
-    long_first: bool = field(default=True, metadata=spec(doc="a target whose footprint is longer than the bin is wide (less run.place_wall_gap at each wall) fits in it only along its length: it is taken before the others, however near its neighbours, before they break up that length (false: by big_first_gap alone)"))
+    long_first: bool = field(default=True, metadata=spec(doc="of the targets clear of every neighbour by run.big_first_gap, one whose footprint is longer than the bin is wide (less run.place_wall_gap at each wall) fits in it only along its length: it is taken before the biggest, before they break up that length (false: the biggest first)"))
     drop_mass_factor: float = field(default=3.0, metadata=spec("", 1.0, 100.0, "after an object fell from the hand (lift or transfer), the twin's guess of its mass is raised by this for its next attempts: their physics trial asks for a firmer hold (1: never)"))
     drag_press: float = field(default=0.01, metadata=spec("m", 0.0, 0.05, "where the hand cannot push an object from behind (out of reach, a neighbour there), it presses its closed fingertips this far into the object's top and drags it instead (0: never)"))
     max_pushes: int = field(default=3, metadata=spec("", 0, 10, "pushes (or drags) per object at most: one may not bring it far enough"))
@@ -562,12 +561,14 @@ class Runner:
             if t.object_id is None:
                 return (True, True, True, True, 0.0)
             # free-standing objects first: grasps meet fewer neighbours, and taking them frees space;
-            # of those clear of every neighbour by run.big_first_gap, the biggest first (they fill
-            # the bin's floor, lying, before the small ones that fit in the gaps and on top)
-            if self.rc.long_first and self._footprint_length(t.object_id) > self._bin_width():
-                return (False, t.waiting, self._blocked(t.object_id), False, -np.inf)
+            # of those clear of every neighbour by run.big_first_gap, one longer than the bin is wide
+            # first (it fits only along the bin), then the biggest (they fill the bin's floor,
+            # lying, before the small ones that fit in the gaps and on top); a long one taken from
+            # among its neighbours knocked them over (a hammer, first from a table of eight)
             gap = self._clearance(t.object_id)
             if self.rc.big_first_gap > 0 and gap >= self.rc.big_first_gap:
+                if self.rc.long_first and self._footprint_length(t.object_id) > self._bin_width():
+                    return (False, t.waiting, self._blocked(t.object_id), False, -np.inf)
                 e = np.sort(self.perceived[t.object_id].registered.mesh.extents)
                 size = float(np.prod(e if self.rc.big_first_by == "volume" else e[1:]))
                 return (False, t.waiting, self._blocked(t.object_id), False, -size)

@@ -703,8 +703,9 @@ def test_of_the_objects_clear_of_their_neighbours_the_biggest_is_taken_first():
 
 def test_an_object_longer_than_the_bin_is_wide_is_taken_first():
     """A hammer (33 x 13 cm lying, turned 30 deg on the table) fits the 40 x 28 cm bin only along its
-    length (24 cm across, less the wall gaps): it goes first, however near its neighbours, before
-    a bigger box and a free-standing can take up that length; with run.long_first off, last."""
+    length (24 cm across, less the wall gaps): clear of its neighbours, it goes before a bigger box
+    and a free-standing can take up that length; with run.long_first off, after the box; among
+    its neighbours, after both (taken from among them, a hammer knocked them over)."""
     from types import SimpleNamespace
     import trimesh
     from app.config import Config
@@ -715,9 +716,9 @@ def test_an_object_longer_than_the_bin_is_wide_is_taken_first():
         m = trimesh.creation.box(extents)
         m.apply_transform(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]))
         return m.apply_translation([0.4, 0.0, 0.8])
-    meshes = {"hammer": mesh((0.334, 0.129, 0.034), np.deg2rad(30)), "box": mesh((0.21, 0.16, 0.07)),
+    meshes = {"hammer": mesh((0.334, 0.129, 0.034), np.deg2rad(30)), "box": mesh((0.22, 0.2, 0.12)),
               "can": mesh((0.1, 0.1, 0.14))}
-    gaps = {"hammer": 0.01, "box": 0.05, "can": 0.2}
+    gaps = {"hammer": 0.04, "box": 0.05, "can": 0.2}
     r = object.__new__(Runner)
     r.rc, r.sequence, r.attempted = RunConfig(), 0, set()
     r.tracks = [Track(i, np.zeros(2), object_id=n) for i, n in enumerate(meshes)]
@@ -728,6 +729,8 @@ def test_an_object_longer_than_the_bin_is_wide_is_taken_first():
     assert r._bin_width() == pytest.approx(0.28 - 2 * r.rc.place_wall_gap)
     assert [t.object_id for t in r.candidates()] == ["hammer", "box", "can"]
     r.rc = RunConfig(long_first=False)
+    assert [t.object_id for t in r.candidates()] == ["box", "hammer", "can"]
+    r.rc, gaps["hammer"] = RunConfig(), 0.01
     assert [t.object_id for t in r.candidates()] == ["box", "can", "hammer"]
 
 
