@@ -241,10 +241,11 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
 
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical (``2 x
     run.place_yaws`` evenly spaced, and the four that set the carried footprint square to the bin's
-    walls: :func:`app.place.aligned_yaws`), over the bin where ``run.place_planner`` puts it: ``heightmap`` (:func:`heightmap_candidates`) where the
-    object comes to rest deepest in the twin's height map of the bin, then nearest a corner;
-    ``centre`` (:func:`centred_candidates`) the middle first, then the sides and corners. The
-    footprint keeps ``place_wall_gap`` inside the walls. They are IK'd and checked (with the object
+    walls: :func:`app.place.aligned_yaws`), over the bin where ``run.place_planner`` puts it:
+    ``heightmap`` (:func:`heightmap_candidates`) where the object comes to rest deepest in the
+    twin's height map of the bin, then nearest a corner; ``centre`` (:func:`centred_candidates`)
+    the middle first, then the sides and corners. The footprint keeps ``place_wall_gap`` inside
+    the walls (``heightmap``: :data:`TIGHT_WALL_GAP` where nothing fits so). They are IK'd and checked (with the object
     attached, against the twin: the bin, and the bodies placed in it) cheapest first, in batches.
     Returns (q or None, reason, the place pose or None).
     """
@@ -275,8 +276,8 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
             best = idx[np.argmax(valid)]
             return Q[best], "", batch[best]
     if not cands:
-        return None, ("no room in the bin: its footprint fits nowhere the twin's map of the bin leaves free, "
-                      f"at any of {len(yaws)} turns of the hand"), None
+        return None, ("no room in the bin: its footprint fits nowhere the twin's map of the bin leaves free "
+                      f"(even {100 * TIGHT_WALL_GAP:.1f} cm from the walls), at any of {len(yaws)} turns of the hand"), None
     if not n_ik:
         return None, f"no IK solution over the bin for any of {len(cands)} hand poses", None
     return None, f"{n_ik} IK solutions over the bin, all in collision with the object attached", None
