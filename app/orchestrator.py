@@ -92,13 +92,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Literal
 
-import cv2
 import numpy as np
 
 from app.beside_bin import object_bounds, perceive_beside_bin
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
-from app.place import bin_view
+from app.place import bin_view, footprint_rect
 from app.record import WORLD_STATE, SessionWriter, bin_frame_id, frame_id, object_id
 from app.workers import Workers
 from app.stats import describe
@@ -578,8 +577,7 @@ class Runner:
     def _footprint_length(self, oid: str) -> float:
         """The long side (m) of the smallest rectangle around the registered mesh's footprint: in the
         bin it keeps the hand's turn of its grasp, lying as it lies on the table."""
-        v = np.asarray(self.perceived[oid].registered.mesh.vertices, np.float32)[:, :2]
-        return float(max(cv2.minAreaRect(np.ascontiguousarray(v))[1]))
+        return footprint_rect(self.perceived[oid].registered.mesh.vertices)[1]
 
     def _bin_width(self) -> float:
         """The bin's inner width (its short side, m) less run.place_wall_gap at each wall."""

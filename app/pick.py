@@ -54,14 +54,13 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from grasping.validation import GraspResult, GraspValidator
 from perception.transforms import invert, transform_points
 from app.beside_bin import beside_bin_bounds
-from app.place import MAP_REACH, PlacePose, aligned_yaws, bin_map, place_poses, surface_points
+from app.place import MAP_REACH, PlacePose, aligned_yaws, bin_map, footprint_rect, place_poses, surface_points
 from robot.collision import CollisionScene, RobotCollisionModel
 from robot.execution import ExecutionConfig, GripperState, gripper_state, hand_load, path_trajectory
 from robot.motion import plan_motion
@@ -724,8 +723,7 @@ def fits_no_hand(mesh_world, gripper) -> str:
     footprint) beside the hand's opening -- a cracker box lying flat is 7 cm high and 16 x 21 cm
     across, and the hand opens 8.9 cm."""
     v = np.asarray(mesh_world.vertices, float)
-    (_, _), (a, b), _ = cv2.minAreaRect(np.ascontiguousarray(v[:, :2], np.float32))
-    w, l = sorted((float(a), float(b)))
+    w, l, _ = footprint_rect(v)
     return (f"none fits the hand: it stands {100 * np.ptp(v[:, 2]):.1f} cm high and {100 * w:.1f} x {100 * l:.1f} cm "
             f"across; the hand opens {100 * gripper.max_opening:.1f} cm")
 

@@ -258,13 +258,20 @@ class PlacePose:
         return T @ T_world_obj
 
 
+def footprint_rect(points: np.ndarray) -> tuple[float, float, float]:
+    """The smallest rectangle around the points' footprint (their x, y; ``cv2.minAreaRect``):
+    (short side, long side, m; the turn of its sides about the vertical, deg)."""
+    (_, _), (a, b), angle = cv2.minAreaRect(np.ascontiguousarray(np.asarray(points)[:, :2], np.float32))
+    return min(float(a), float(b)), max(float(a), float(b)), float(angle)
+
+
 def aligned_yaws(carried_world: np.ndarray, T_world_bin: np.ndarray) -> np.ndarray:
     """(4,) turns of the hand about the vertical (rad, in [-pi, pi)) that set the smallest rectangle
     around the carried points' footprint (``carried_world`` (n, 3), at the grasp) square to the
     bin's walls, a quarter turn apart: a hammer 33 cm long fits the 36 cm the wall gaps leave it only
     along the bin within a few degrees, which turns 22.5 deg apart miss by up to 11 (it found no
     room in the empty bin)."""
-    (_, _), (_, _), angle = cv2.minAreaRect(np.ascontiguousarray(np.asarray(carried_world)[:, :2], np.float32))
+    angle = footprint_rect(carried_world)[2]
     bin_yaw = float(np.arctan2(T_world_bin[1, 0], T_world_bin[0, 0]))
     yaws = bin_yaw - np.deg2rad(angle) + np.pi / 2 * np.arange(4)
     return (yaws + np.pi) % (2 * np.pi) - np.pi
