@@ -390,8 +390,8 @@ run:
   grasp_options: 3                # valid grasps tried (best first) until the motion to one plans
   approach_speed_scale: 0.5       # approach, lift and retreat at this fraction of the robot's limits
   path_blend_rad: 0.01            # rad, corners of the validated approach and lift paths are blended by at most this (0: rest at every state)
-  carry_margin: 0.02              # m, clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes)
-  place_clearance: 0.03           # m, the carried object's lowest point above the bin's rim at release
+  carry_margin: 0.04              # m, clearance to the scene while carrying (the object may sit in the hand off the grasp the twin assumes: a hammer held by its handle turns 10-25 deg about the fingers, its head 3-8 cm lower)
+  place_clearance: 0.06           # m, the carried object's lowest point above the bin's rim (or where it would rest) where the transfer ends; the descent lowers it from there (more than carry_margin)
   place_wall_gap: 0.02            # m, the carried footprint is kept this far inside the bin's walls, so that it can be lowered in (the descent keeps the planning margin to them); where nothing fits so, 5 mm (the descent stops short of the walls and lets it go higher)
   place_planner: heightmap        # where a carried object goes in the bin: heightmap (deepest first, then into a corner, over the twin's height map of the bin) | centre (the middle first, then the sides and corners, over the rim)
   follow_bin_view: true           # with the camera over the bin: the twin's bodies in the bin are lowered to what it sees under them before each attempt, and place_observed's height map is what it sees of the whole bin (false: what the main camera sees of it)

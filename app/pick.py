@@ -524,9 +524,10 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
 
     def plan_transfer(q_from: np.ndarray) -> tuple[Trajectory | None, str]:
         # the carry margin first; where the lifted object is closer than that to something (a tight
-        # neighbour, the arm), the planning margin
+        # neighbour, the arm), half of it, then the planning margin
         why = ""
-        for margin in dict.fromkeys((run_config.carry_margin, planner.config.collision_margin)):
+        margins = (run_config.carry_margin, run_config.carry_margin / 2, planner.config.collision_margin)
+        for margin in dict.fromkeys(m for m in margins if m >= planner.config.collision_margin):
             t = time.perf_counter()
             q_place, why, pose = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
                                                      target=target, q_seed=q_from, drive=state.drive,
@@ -538,7 +539,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                         speed_scale=run_config.carry_speed_scale)
             if traj is not None:
                 if margin != run_config.carry_margin:
-                    out.notes.append(f"transfer planned with the {margin} m planning margin (not the carry margin)")
+                    out.notes.append(f"transfer planned with a {margin:.3f} m margin (not the carry margin, "
+                                     f"{run_config.carry_margin} m)")
                 chosen[0] = pose
                 return traj, ""
             why = f"planning the transfer failed: {out.planned[-1]['reason']}"
@@ -680,10 +682,13 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             out.T_world_released = pose.toppled(out.T_world_released, T_release)
             out.notes.append(f"pushed over: {np.linalg.norm(pose.push):.3f} m")
     t = time.perf_counter()
-    rise = _straight_up(validator, arm.q(), run_config.release_rise + (0.0 if down is None else
-                                                                        float(z_low - _lowest_point(validator, arm.q(), attach))))
+    height = run_config.release_rise + (0.0 if down is None else float(z_low - _lowest_point(validator, arm.q(), attach)))
+    rise = _rise(validator, arm.q(), height)
     timings["planning"] += 1000 * (time.perf_counter() - t)
     if rise is not None:  # up and away from what lies in the bin before turning home
+        if rise[1] < height:
+            out.notes.append(f"rose {rise[1]:.3f} m after the release, not {height:.3f} (out of reach higher)")
+        rise = rise[0]
         run(Step.arm("rise", path_trajectory(spec, rise, scale, blend)))
     after = gripper_state(world, execution_config)
     if (after.holding_body is not None or after.holding) and rise is not None:
@@ -1008,6 +1013,22 @@ def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: 
     """IK'd joint path (k, n) moving the TCP straight up by ``height`` (m; negative: down) from
     ``q``, or None where the IK fails or would jump (:meth:`robot.ik.BatchIK.track`)."""
     return _straight(validator, q, np.array([0.0, 0.0, height]), step)
+
+
+def _rise(validator: GraspValidator, q: np.ndarray, height: float) -> tuple[np.ndarray, float] | None:
+    """The straight rise from ``q`` by ``height`` (m), or by the most of it (in quarters) that the IK
+    reaches, with the height risen; None where not even a quarter is reached. Near the bin's far
+    corner a full rise leaves the arm's reach, and the hand that turned home from down in the bin
+    instead dragged the can it had just let go over the wall."""
+    for f in RISE_FRACTIONS:
+        path = _straight_up(validator, q, f * height)
+        if path is not None:
+            return path, f * height
+    return None
+
+
+#: the fractions of the release rise tried, highest first, where the full rise is out of reach
+RISE_FRACTIONS = (1.0, 0.75, 0.5, 0.25)
 
 
 def _straight(validator: GraspValidator, q: np.ndarray, move: np.ndarray, step: float = 0.02) -> np.ndarray | None:

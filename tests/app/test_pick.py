@@ -283,3 +283,23 @@ def test_a_push_may_end_where_a_camera_looks_the_workspace_or_beside_the_bin():
     assert not push_ends_seen(config, scene, (w.workspace_x[1] + 0.1, w.workspace_y[0] - 0.1))
     off = load_config(None, ["camera.bin_camera.beside=0"])
     assert not push_ends_seen(off, scene, beside)
+
+
+def test_where_the_full_rise_is_out_of_reach_the_hand_rises_as_far_as_it_reaches(monkeypatch):
+    import app.pick as pick
+
+    reach = 0.12  # the IK reaches 12 cm up from here, no higher
+    asked = []
+
+    def straight_up(validator, q, height, step=0.02):
+        asked.append(height)
+        return np.array([q, q + height]) if height <= reach + 1e-9 else None
+
+    monkeypatch.setattr(pick, "_straight_up", straight_up)
+    q = np.zeros(6)
+    path, risen = pick._rise(None, q, 0.2)
+    assert risen == pytest.approx(0.1) and asked == pytest.approx([0.2, 0.15, 0.1])
+    assert path[-1] == pytest.approx(q + 0.1)
+    path, risen = pick._rise(None, q, 0.1)  # within reach: all of it
+    assert risen == pytest.approx(0.1)
+    assert pick._rise(None, q, 0.6) is None  # not even a quarter (0.15 m)
