@@ -35,8 +35,9 @@ along its closing axis, it tips over its bottom edge. Its points turned +90 deg 
 scored as above where they would lie (within ``TOPPLED_GAP`` of the walls, not ``gap``: it tips
 over inside the bin, it is not lowered past the rim lying), and the hand's way must clear the
 map; a lying chips can or cracker box leaves the bin's volume to the next objects that a standing
-one fills above the rim. It must be borne where it is let go standing as well as where it lies
-(else it costs as tipping: taken only where nothing else fits).
+one fills above the rim. It must be borne where it is let go standing as well as where it lies,
+and lie with its centre below the rim (else it costs as tipping: taken only where nothing else
+fits; a can lying on the pile rolls).
 """
 from __future__ import annotations
 
@@ -337,9 +338,11 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     inner_half = scene.bin_inner_extents[:2] / 2 - TOPPLED_GAP
     lying = np.where((np.abs(X) <= inner_half[0]) & (np.abs(Y) <= inner_half[1]), bmap.hand, np.inf)
 
-    def score(rest: np.ndarray, pts: np.ndarray, steady: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def score(rest: np.ndarray, pts: np.ndarray, steady: np.ndarray, above_rim: float = 0.0
+              ) -> tuple[np.ndarray, np.ndarray]:
         """(cost, centre z) per TCP cell of an object ``pts`` (TCP-relative) resting at ``rest``,
-        ``steady`` where it would not tip off its supports."""
+        ``steady`` where it would not tip off its supports; ``above_rim`` m more where its centre
+        would rest above the rim."""
         lo, hi = pts[:, :2].min(0), pts[:, :2].max(0)
         walls, middle = [], 0.0
         for k, P in enumerate((X, Y)):  # the footprint's distance from the wall at -inner and at +inner
@@ -355,7 +358,8 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         # as a tower under a hammer); a centre above ``centre_limit`` over the rim is no longer in the bin
         above = np.maximum(np.where(np.isfinite(rest), rest, 0.0) + float(pts[:, 2].max()) - rim, 0.0)
         c = (centre_z + corner_weight * wall_cost + AREA_WEIGHT * area + top_weight * above
-             + np.where(centre_z > rim + centre_limit, OVER_LIMIT_COST, 0.0) + np.where(steady, 0.0, TIPPING_COST))
+             + np.where(centre_z > rim + centre_limit, OVER_LIMIT_COST, 0.0) + np.where(steady, 0.0, TIPPING_COST)
+             + np.where(centre_z > rim, above_rim, 0.0))
         c[~np.isfinite(rest)] = np.inf
         return c, centre_z
 
@@ -401,7 +405,9 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                                   margin=SUPPORT_MARGIN / bmap.cell)
             # it is let go standing before the push: it must stand steady there too (a chips can let go
             # on the pile's edge tipped its own way as the hand opened, and the push sent it over the wall)
-            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t & steady))
+            # and it must lie below the rim: pushed over on the pile, a chips can lying above it rolled
+            # off over the wall (the walls hold only what rests below their top)
+            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t & steady, above_rim=TIPPING_COST))
         for topple, pts, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of

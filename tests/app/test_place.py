@@ -258,19 +258,26 @@ def _layer(scene, x, y, height):
     return b
 
 
-def test_a_tall_can_lies_on_the_pile_rather_than_tower_over_it_from_a_pit(scene):
-    """The floor covered 9 cm high but for a corner pit: standing in the pit, the chips can's centre
-    rests lower (12.5 cm) than lying on the layer (13 cm), but its top would stand 13 cm over the
-    rim, a tower for the next objects; with the top weighed, it is pushed over onto the layer."""
+def test_a_tall_can_lies_on_the_pile_rather_than_tower_over_it_from_a_pit_only_below_the_rim(scene):
+    """The floor covered but for a corner pit. 9 cm high: standing in the pit, the chips can's
+    centre rests lower (12.5 cm) than lying on the layer (12.75 cm), and its top would stand 13 cm
+    over the rim, a tower for the next objects; but lying there its centre is over the rim, where a
+    pushed-over can rolls off the pile (7 of 22 such pushes in the benches lost the can, none of 86
+    lying lower), so it stands in the pit, its top weighed or not. 6 cm high, it lies on the layer
+    below the rim: pushed over."""
     pts, T = _held_can(scene)
     hx, hy = scene.bin_inner_extents[:2] / 2
-    pile = [_layer(scene, (-hx, hx), (-hy, hy - 0.11), 0.09), _layer(scene, (-hx + 0.11, hx), (hy - 0.11, hy), 0.09)]
-    bmap = bin_map(scene, pile)
     kw = dict(yaws=YAWS, clearance=0.03, topple_above=0.03)
-    (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), **kw)
-    assert best.push is None  # in the pit, standing
-    (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), top_weight=1.0, **kw)
-    assert best.push is not None  # pushed over, onto the layer
+    for height, pushed in ((0.09, False), (0.06, True)):
+        pile = [_layer(scene, (-hx, hx), (-hy, hy - 0.11), height),
+                _layer(scene, (-hx + 0.11, hx), (hy - 0.11, hy), height)]
+        bmap = bin_map(scene, pile)
+        (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), **kw)
+        assert (best.push is not None) == pushed
+        (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), top_weight=1.0, **kw)
+        assert (best.push is not None) == pushed
+        if pushed:
+            assert best.centre_z < scene.bin_inner_extents[2]
 
 
 def test_a_centre_over_the_limit_is_taken_only_where_nothing_else_fits(scene):
