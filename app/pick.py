@@ -529,6 +529,16 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         margins = (run_config.carry_margin, run_config.carry_margin / 2, planner.config.collision_margin)
         for margin in dict.fromkeys(m for m in margins if m >= planner.config.collision_margin):
             t = time.perf_counter()
+            # where the lifted object is already nearer something than this, no plan starts: the
+            # next margin, without choosing a place for this one (the place map takes ~0.1 s)
+            free = planner.valid_with(twin, np.asarray(q_from, float)[None], exclude=(target,), drive=state.drive,
+                                      attach=attach, margin=margin)[0]
+            timings["planning"] += 1000 * (time.perf_counter() - t)
+            if not free:
+                why = (f"planning the transfer failed: start state is invalid: the lifted object is within "
+                       f"{margin} m of something in the twin")
+                continue
+            t = time.perf_counter()
             q_place, why, pose = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
                                                      target=target, q_seed=q_from, drive=state.drive,
                                                      run_config=run_config, margin=margin)
