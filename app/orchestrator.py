@@ -37,8 +37,9 @@
 4. **observe**: a new frame after anything moved, and with it one of the camera over the bin (``camera.bin_camera``,
    ``frames/<fid>_bin/``): a claimed placement whose object that camera does not show arriving in
    the bin (:meth:`Runner._bin_seen`: its colours, in parts reaching inside the walls, at least
-   ``run.bin_seen_fraction`` of its smallest face, their middle inside the bin's volume, as the
-   world's truth counts it: within the walls, at most 5 cm over the rim,
+   ``run.bin_seen_fraction`` of its smallest face, their middle inside the bin's volume: within
+   the walls, at most ``run.bin_seen_above_rim`` (8 cm) over the rim, where the truth counts an
+   object's URDF origin up to 5 cm over it and the seen middle lies higher,
    :func:`perception.change.resting_centre`) is revised to no placement and everything is
    perceived again (:meth:`Runner._not_seen_in_bin`); a drop on the way that it shows in the bin,
    the object gone from the table, is revised to placed (without that camera, the change in the
@@ -111,7 +112,6 @@ from perception.transforms import pose_dict, transform_points
 from robot.bodies import BodyError, make_body, refined
 from robot.execution import ExecutionConfig
 from robot.objects import builtin_object_set, load_object_set
-from robot.scene import INSIDE_ABOVE_RIM
 from robot.steps import steps_to_record
 from robot.twin import Twin
 from robot.world import World
@@ -155,7 +155,8 @@ class RunConfig:
     reuse_tolerance: float = field(default=0.005, metadata=spec("m", 0.0, 0.1, "perceiving again, an object whose mesh bounds lie within this of an earlier object's keeps that twin body"))
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
-    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest face (the registered mesh's oriented box, seen from the camera) arrive there in its colours, in parts reaching inside the walls, their middle inside the bin (within its walls, at most 5 cm over its rim): a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
+    bin_seen_above_rim: float = field(default=0.08, metadata=spec("m", 0.0, 0.5, "the middle the camera over the bin sees of an arrived object may lie this far over the rim and it is in the bin (the truth counts its URDF origin up to 5 cm over it; the seen middle lies higher: the dev set's drill and chips can have their origins at their bottoms. Over 492 recorded arrivals in ten benches, 3 were seen 5-8 cm over the rim, all in the bin by the truth; none was seen 8-10 cm over it)"))
+    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest face (the registered mesh's oriented box, seen from the camera) arrive there in its colours, in parts reaching inside the walls, their middle inside the bin (within its walls, at most run.bin_seen_above_rim over its rim): a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
@@ -841,7 +842,7 @@ class Runner:
         seen = {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
                 "hues_deg": [int(360 * i / len(sig[:-1])) for i in np.flatnonzero(sig[:-1])], "grey": bool(sig[-1])}
         centre = resting_centre(got, float(ext[0]))
-        inside = centre is not None and sc.inside_bin_local(centre)
+        inside = centre is not None and sc.inside_bin_local(centre, self.rc.bin_seen_above_rim)
         if centre is not None:
             seen["centre_m"] = np.round(centre, 4).tolist()
         seen["in_bin"] = bool(got.pixels + got.across >= need and inside)
@@ -854,7 +855,7 @@ class Runner:
             return (f"the camera over the bin saw {px} px of its colours arrive in it, fewer than the "
                     f"{seen['needed']} px of its smallest face")
         x, y, z = seen["centre_m"]
-        lo, hi = self.world.scene.bin_inner_box()
+        lo, hi = self.world.scene.bin_inner_box(self.rc.bin_seen_above_rim)
         if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
             return (f"the camera over the bin sees its middle at ({x:.3f}, {y:.3f}) m from the bin's centre, "
                     f"over its wall")
@@ -862,7 +863,7 @@ class Runner:
             return f"the camera over the bin sees its middle {-z:.3f} m under the bin's floor"
         rim = float(self.world.scene.bin_inner_extents[2])
         return (f"the camera over the bin sees its middle {z - rim:.3f} m over the rim, "
-                f"more than {INSIDE_ABOVE_RIM} m: on the pile, out of the bin's volume")
+                f"more than {self.rc.bin_seen_above_rim} m: on the pile, out of the bin's volume")
 
     def _to_bin(self, oid: str, res: AttemptResult) -> None:
         """A placed object's twin body stays in the bin, where the robot let it go lowered straight

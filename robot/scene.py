@@ -46,17 +46,17 @@ class StaticScene:
         """truth.json's "bin": {position, orientation_xyzw, inner_extents}."""
         return {**pose_dict(self.T_world_bin), "inner_extents": [float(v) for v in self.bin_inner_extents]}
 
-    def bin_inner_box(self) -> np.ndarray:
+    def bin_inner_box(self, above_rim: float = INSIDE_ABOVE_RIM) -> np.ndarray:
         """(2, 3) the volume counted as inside the bin, in the bin frame: its inner walls, from
         :data:`INSIDE_BELOW_FLOOR` below its floor (where an object's origin may sit) to
-        :data:`INSIDE_ABOVE_RIM` above its rim."""
+        ``above_rim`` (m; the truth's :data:`INSIDE_ABOVE_RIM`) above its rim."""
         half = self.bin_inner_extents / 2
         return np.array([[-half[0], -half[1], -INSIDE_BELOW_FLOOR],
-                         [half[0], half[1], self.bin_inner_extents[2] + INSIDE_ABOVE_RIM]])
+                         [half[0], half[1], self.bin_inner_extents[2] + above_rim]])
 
-    def inside_bin_local(self, local) -> bool:
-        """Whether a point in the bin frame lies in :meth:`bin_inner_box`."""
-        lo, hi = self.bin_inner_box()
+    def inside_bin_local(self, local, above_rim: float = INSIDE_ABOVE_RIM) -> bool:
+        """Whether a point in the bin frame lies in :meth:`bin_inner_box` (``above_rim``)."""
+        lo, hi = self.bin_inner_box(above_rim)
         local = np.asarray(local, float)[:3]
         return bool(np.all(lo <= local) and np.all(local <= hi))
 

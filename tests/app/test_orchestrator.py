@@ -919,9 +919,15 @@ def test_the_camera_over_the_bin_judges_an_arrival_by_where_its_middle_lies():
 
     on_floor = seen([], [(-0.05, 0.05, -0.05, 0.05, 0.04, RED)])
     assert on_floor["in_bin"] and on_floor["centre_m"][2] == pytest.approx(0.02, abs=0.005)
-    on_pile = seen([pile], [pile, (-0.05, 0.05, -0.05, 0.05, 0.20, RED)])
-    assert not on_pile["in_bin"] and on_pile["centre_m"][2] == pytest.approx(0.18, abs=0.005)
-    assert "over the rim, more than 0.05 m: on the pile" in r._seen_out(on_pile)
+    on_pile = seen([pile], [pile, (-0.05, 0.05, -0.05, 0.05, 0.20, RED)])  # its middle 6 cm over the rim
+    assert on_pile["in_bin"] and on_pile["centre_m"][2] == pytest.approx(0.18, abs=0.005)
+    high = (-0.1, 0.1, -0.1, 0.1, 0.2, BLUE)
+    over = seen([high], [high, (-0.05, 0.05, -0.05, 0.05, 0.24, RED)])  # 10 cm over it
+    assert not over["in_bin"] and over["centre_m"][2] == pytest.approx(0.22, abs=0.005)
+    assert "over the rim, more than 0.08 m: on the pile" in r._seen_out(over)
+    r.rc = RunConfig(bin_seen_above_rim=0.05)  # as the truth counts an origin
+    assert not seen([pile], [pile, (-0.05, 0.05, -0.05, 0.05, 0.20, RED)])["in_bin"]
+    r.rc = RunConfig()
     across = seen([], [(0.16, 0.28, -0.05, 0.05, 0.13, RED)])  # the far wall at x = 0.2
     assert not across["in_bin"] and across["pixels"] + across["across_wall"] >= across["needed"]
     assert "over its wall" in r._seen_out(across)
