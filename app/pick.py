@@ -235,7 +235,8 @@ PLACE_BATCH = 48  # candidates IK'd at once, cheapest first
 
 def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin, *, T_world_tcp_grasp,
                         target: str, q_seed: np.ndarray, drive: float, run_config,
-                        margin: float | None = None) -> tuple[np.ndarray | None, str, PlacePose | None]:
+                        margin: float | None = None, scene: CollisionScene | None = None
+                        ) -> tuple[np.ndarray | None, str, PlacePose | None]:
     """An IK'd, collision-free configuration holding the carried mesh over the bin.
 
     Candidates: the hand keeps the grasp's orientation turned by a yaw about the vertical (``2 x
@@ -246,7 +247,8 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     the middle first, then the sides and corners. The footprint keeps ``place_wall_gap`` inside
     the walls (``heightmap``: :data:`TIGHT_WALL_GAP` where nothing fits so). They are IK'd and checked (with the object
     attached, against the twin: the bin, and the bodies placed in it) cheapest first, in batches.
-    Returns (q or None, reason, the place pose or None).
+    ``scene``: the planning scene at ``margin`` without the target, where the caller built it
+    already (else built here). Returns (q or None, reason, the place pose or None).
     """
     yaws = np.linspace(-np.pi, np.pi, 2 * run_config.place_yaws, endpoint=False)
     # and the turns that set the carried footprint square to the walls (a long one fits only so)
@@ -258,7 +260,8 @@ def place_configuration(planner: MotionPlanner, validator: GraspValidator, twin,
     T_tcp_obj = invert(T_world_tcp_grasp) @ twin.body_pose(target)
     attach = (target, twin.collision_mesh(target), T_tcp_obj)
     cfg = validator.config
-    scene = planner.scene(twin, exclude=(target,), margin=margin)  # built once for every batch
+    if scene is None:  # built once for every batch
+        scene = planner.scene(twin, exclude=(target,), margin=margin)
     n_ik = 0
     for k in range(0, len(cands), PLACE_BATCH):
         batch = cands[k:k + PLACE_BATCH]
@@ -531,8 +534,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             t = time.perf_counter()
             # where the lifted object is already nearer something than this, no plan starts: the
             # next margin, without choosing a place for this one (the place map takes ~0.1 s)
-            free = planner.valid_with(twin, np.asarray(q_from, float)[None], exclude=(target,), drive=state.drive,
-                                      attach=attach, margin=margin)[0]
+            scene = planner.scene(twin, exclude=(target,), margin=margin)  # the place's checks use it too
+            free = planner.valid_in(scene, np.asarray(q_from, float)[None], drive=state.drive, attach=attach)[0]
             timings["planning"] += 1000 * (time.perf_counter() - t)
             if not free:
                 why = (f"planning the transfer failed: start state is invalid: the lifted object is within "
@@ -541,7 +544,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             t = time.perf_counter()
             q_place, why, pose = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
                                                      target=target, q_seed=q_from, drive=state.drive,
-                                                     run_config=run_config, margin=margin)
+                                                     run_config=run_config, margin=margin, scene=scene)
             timings["planning"] += 1000 * (time.perf_counter() - t)  # choosing where to place is planning
             if q_place is None:
                 continue
