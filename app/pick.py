@@ -696,12 +696,11 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             out.notes.append(f"pushed over: {np.linalg.norm(pose.push):.3f} m")
     t = time.perf_counter()
     height = run_config.release_rise + (0.0 if down is None else float(z_low - _lowest_point(validator, arm.q(), attach)))
-    rise = _rise(validator, arm.q(), height)
+    rise, risen = _rise(validator, arm.q(), height)
     timings["planning"] += 1000 * (time.perf_counter() - t)
     if rise is not None:  # up and away from what lies in the bin before turning home
-        if rise[1] < height:
-            out.notes.append(f"rose {rise[1]:.3f} m after the release, not {height:.3f} (out of reach higher)")
-        rise = rise[0]
+        if risen < height:
+            out.notes.append(f"rose {risen:.3f} m after the release, not {height:.3f} (out of reach higher)")
         run(Step.arm("rise", path_trajectory(spec, rise, scale, blend)))
     after = gripper_state(world, execution_config)
     if (after.holding_body is not None or after.holding) and rise is not None:
@@ -1028,16 +1027,16 @@ def _straight_up(validator: GraspValidator, q: np.ndarray, height: float, step: 
     return _straight(validator, q, np.array([0.0, 0.0, height]), step)
 
 
-def _rise(validator: GraspValidator, q: np.ndarray, height: float) -> tuple[np.ndarray, float] | None:
+def _rise(validator: GraspValidator, q: np.ndarray, height: float) -> tuple[np.ndarray | None, float]:
     """The straight rise from ``q`` by ``height`` (m), or by the most of it (in quarters) that the IK
-    reaches, with the height risen; None where not even a quarter is reached. Near the bin's far
+    reaches, and the height risen; (None, 0) where not even a quarter is reached. Near the bin's far
     corner a full rise leaves the arm's reach, and the hand that turned home from down in the bin
     instead dragged the can it had just let go over the wall."""
     for f in RISE_FRACTIONS:
         path = _straight_up(validator, q, f * height)
         if path is not None:
             return path, f * height
-    return None
+    return None, 0.0
 
 
 #: the fractions of the release rise tried, highest first, where the full rise is out of reach

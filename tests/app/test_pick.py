@@ -302,4 +302,4 @@ def test_where_the_full_rise_is_out_of_reach_the_hand_rises_as_far_as_it_reaches
     assert path[-1] == pytest.approx(q + 0.1)
     path, risen = pick._rise(None, q, 0.1)  # within reach: all of it
     assert risen == pytest.approx(0.1)
-    assert pick._rise(None, q, 0.6) is None  # not even a quarter (0.15 m)
+    assert pick._rise(None, q, 0.6) == (None, 0.0)  # not even a quarter (0.15 m)
