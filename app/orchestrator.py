@@ -48,7 +48,8 @@
    ignored), the twin keeps that body in the bin (where it was let go, dropped straight down onto
    what lies there); otherwise (a miss, a drop, a nudged neighbour) everything is perceived again,
    and a claimed placement whose object shows up on the table again is revised
-   (:meth:`Runner._check_placement`), as is a drop during the transfer whose object is gone from
+   (:meth:`Runner._check_placement`; not where the camera over the bin saw it arrive: the two
+   frames are taken together, so a look-alike newly seen on the table is another object), as is a drop during the transfer whose object is gone from
    the table while the bin shows it (without the camera over the bin: the main camera's part of the
    bin changed by ``run.bin_drop_pixels``; :meth:`Runner._check_drop`). A new perception matches objects to the earlier ones by
    position (``run.match_distance``), so attempts count per physical object.
@@ -905,7 +906,7 @@ class Runner:
         placed_oid = track.object_id
         known = {t.id: t.gone for t in self.tracks}
         self.perceive_all()
-        if res.placed:
+        if res.placed and not (res.bin_seen is not None and res.bin_seen["in_bin"]):
             self._check_placement(track, placed_oid, known)
         elif res.picked and (res.left_on_way_home
                              or res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED))):
@@ -926,7 +927,10 @@ class Runner:
         """After a claimed placement and a new perception: an object that appeared on the table
         where none was (a new track, while no known one went missing: not a neighbour pushed away)
         with the placed object's colour and size (:func:`same_size` within ``run.fell_out_tolerance``)
-        is the placed object, fallen out of the bin or let go before it. The claim is revised (the
+        is the placed object, fallen out of the bin or let go before it. Not asked where the
+        camera over the bin saw the object arrive there (in both records where that camera showed
+        it in and a look-alike appeared on the table, the look-alike was another object: a banana
+        uncovered by the mustard bottle's pick, and the truth had the placed one in). The claim is revised (the
         attempt row, outcome.json with ``revised``, an event); the twin's bin body goes; the
         object is tried again as the new track."""
         t = self._seen_again(track, oid, known)

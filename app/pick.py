@@ -710,6 +710,20 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                          f"closed): opened again")
         run(Step.gripper("open"))
         after = gripper_state(world, execution_config)
+        for turn in (WRIST_TURNS if after.holding_body is not None or after.holding else ()):
+            # wedged across the open fingers (a mustard bottle turned in the grasp spans 9.5 cm of
+            # the 8.9 cm opening): a quarter turn of the wrist over the bin shakes it off there
+            t = time.perf_counter()
+            path = _turn_wrist(planner, twin, arm.q(), turn, exclude=(target, *in_bin), drive=float(after.drive))
+            timings["planning"] += 1000 * (time.perf_counter() - t)
+            if path is None:
+                continue
+            run(Step.arm("turn_wrist", path_trajectory(spec, path, scale, blend)))
+            after = gripper_state(world, execution_config)
+            if not (after.holding_body is not None or after.holding):
+                out.notes.append(f"wedged in the open hand: turned the wrist {np.rad2deg(turn):+.0f} deg over the bin, "
+                                 f"and it fell")
+                break
     stayed = after.holding_body is not None or after.holding
     if stayed:  # wedged between the open fingers: came up with them
         out.placed = False
@@ -1041,6 +1055,27 @@ def _rise(validator: GraspValidator, q: np.ndarray, height: float) -> tuple[np.n
 
 #: the fractions of the release rise tried, highest first, where the full rise is out of reach
 RISE_FRACTIONS = (1.0, 0.75, 0.5, 0.25)
+#: rad, the wrist turns tried in order, each from where the last left it (a quarter turn, then a
+#: half turn back: a quarter turn the other way from the start), to shake off an object wedged
+#: across the open fingers after the release. Replayed on the three wedged objects of the records
+#: (two mustard bottles, a cracker box), a quarter turn one way freed all three, the other way one.
+WRIST_TURNS = (np.pi / 2, -np.pi)
+
+
+def _turn_wrist(planner: MotionPlanner, twin, q: np.ndarray, turn: float, *, exclude=(),
+                drive: float | None = None, step: float = 0.2) -> np.ndarray | None:
+    """The joint path (k, n) turning the arm's last joint (the wrist, about the flange) by ``turn``
+    rad from ``q``, the other joints held; None where that leaves the joint limits or a state meets
+    the twin's scene (bodies but ``exclude``)."""
+    q = np.asarray(q, float)
+    goal = q.copy()
+    goal[-1] += turn
+    if not (planner.model.lower[-1] <= goal[-1] <= planner.model.upper[-1]):
+        return None
+    n = max(1, int(np.ceil(abs(turn) / step)))
+    path = q + np.outer(np.arange(n + 1) / n, goal - q)
+    kwargs = {} if drive is None else {"drive": drive}
+    return path if planner.valid_with(twin, path[1:], exclude=exclude, **kwargs).all() else None
 
 
 def _straight(validator: GraspValidator, q: np.ndarray, move: np.ndarray, step: float = 0.02) -> np.ndarray | None:

@@ -233,6 +233,33 @@ def test_a_placed_object_seen_back_on_the_table_is_not_claimed_placed(tmp_path, 
     assert any(e["event"] == "revised" for e in rec.events())
 
 
+def test_a_placement_the_camera_over_the_bin_shows_is_not_revised_by_a_look_alike_on_the_table(tmp_path, monkeypatch):
+    """Both frames are taken together: where the camera over the bin shows the object arrive (made
+    so here, though it bounced out), an object of its colour and size newly seen on the table is
+    taken for another one, and the claim stands (a disagreement with the truth, which this test
+    makes; in the records the look-alike was another object every time). Without that camera's
+    word the same scene is revised (the test above)."""
+    import app.orchestrator as orchestrator
+    moved = _bounce_out(monkeypatch)
+    asked = []
+    real_seen_again = orchestrator.Runner._seen_again
+    monkeypatch.setattr(orchestrator.Runner, "_bin_seen",
+                        lambda self, oid, before: {"pixels": 5000, "needed": 500, "across_wall": 0, "in_bin": True})
+    monkeypatch.setattr(orchestrator.Runner, "_seen_again",
+                        lambda self, *a: asked.append(a[1]) or real_seen_again(self, *a))
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    # the look-alike is tried as an object of its own, and placed
+    assert moved and s["attempts"] == 2 and s["claimed_placed"] == 2 and s["truth_successes"] == 1
+    first = s["disagreements"]
+    assert len(first) == 1 and first[0]["placed"] and not first[0]["truth_placed"]
+    assert "revised" not in rec.object_json(first[0]["object"], "outcome.json")
+    assert first[0]["object"] not in asked  # never matched to a look-alike
+    assert not any(e["event"] == "revised" for e in rec.events())
+
+
 def test_a_placement_the_camera_over_the_bin_does_not_show_is_revised(tmp_path, monkeypatch):
     """With the camera over the bin (the default): the object bounced out onto the table (made so)
     never shows in the bin, so the claim is revised by that camera's frame; it is tried again and

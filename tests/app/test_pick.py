@@ -303,3 +303,28 @@ def test_where_the_full_rise_is_out_of_reach_the_hand_rises_as_far_as_it_reaches
     path, risen = pick._rise(None, q, 0.1)  # within reach: all of it
     assert risen == pytest.approx(0.1)
     assert pick._rise(None, q, 0.6) == (None, 0.0)  # not even a quarter (0.15 m)
+
+
+def test_the_wrist_turn_keeps_the_other_joints_and_stays_within_the_limits_and_free_states():
+    """:func:`app.pick._turn_wrist`, which shakes off an object wedged across the open fingers:
+    only the last joint moves, by the turn asked; none where that leaves its limit or a state meets
+    the scene."""
+    import app.pick as pick
+
+    class Planner:
+        model = type("M", (), {"lower": np.full(6, -3.0), "upper": np.full(6, 3.0)})()
+        blocked_above = np.inf  # wrist angles over this meet the scene
+
+        def valid_with(self, twin, Q, *, exclude=(), drive=None, attach=None, margin=None):
+            self.asked = Q
+            return Q[:, -1] <= self.blocked_above
+
+    planner, q = Planner(), np.array([0.1, -0.2, 0.3, 0.0, 1.2, -0.5])
+    path = pick._turn_wrist(planner, None, q, np.pi / 2)
+    assert path[0] == pytest.approx(q) and path[-1] == pytest.approx(q + [0, 0, 0, 0, 0, np.pi / 2])
+    assert np.all(path[:, :5] == q[:5]) and np.all(np.diff(path[:, -1]) <= 0.2 + 1e-9)
+    assert len(planner.asked) == len(path) - 1  # every state after the start is checked
+    assert pick._turn_wrist(planner, None, q, -np.pi) is None  # -0.5 - pi is past the -3 rad limit
+    planner.blocked_above = 0.5
+    assert pick._turn_wrist(planner, None, q, np.pi / 2) is None  # past 0.5 rad it meets something
+    assert pick._turn_wrist(planner, None, q, -np.pi / 2)[-1, -1] == pytest.approx(-0.5 - np.pi / 2)
