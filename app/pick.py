@@ -37,7 +37,9 @@ Order of an attempt (:func:`attempt`):
    over the rim) with room beside it, the open hand moves straight along its closing axis, the
    trailing finger pushes the object's top and it tips over its bottom edge to lie there (the
    twin's body is turned over that edge before it is dropped);
-   **rise** — straight back up and ``release_rise`` more, clear of what lies in the bin; **home** —
+   **rise** — straight back up and ``release_rise`` more, clear of what lies in the bin; still
+   holding there, the hand opens again, and an object still wedged across the open fingers is
+   shaken off over the bin by **turn_wrist** (:data:`WRIST_TURNS`); **home** —
    planned back with nothing attached.
 
 Every executed step is kept (:class:`robot.steps.Step` with its outcome) for the record and for
