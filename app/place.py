@@ -36,8 +36,10 @@ scored as above where they would lie (within ``TOPPLED_GAP`` of the walls, not `
 over inside the bin, it is not lowered past the rim lying), and the hand's way must clear the
 map; a lying chips can or cracker box leaves the bin's volume to the next objects that a standing
 one fills above the rim. It must be borne where it is let go standing as well as where it lies,
-and lie with its centre below the rim (else it costs as tipping: taken only where nothing else
-fits; a can lying on the pile rolls).
+and, where it would roll lying (its standing footprint round, :data:`ROLLING_ROUNDNESS`), lie
+with its centre below the rim (else it costs as tipping: taken only where nothing else fits; a
+can lying on the pile rolls; a cracker box or a drill pushed over on the pile lies lower and
+steadier than left standing there).
 """
 from __future__ import annotations
 
@@ -67,6 +69,10 @@ OVER_LIMIT_COST = 1.0
 #: off them when let go: a chips can stood on the edge of a can fell over the wall): taken only
 #: where nothing else fits
 TIPPING_COST = 1.0
+#: a standing object whose footprint is at least this round (:func:`footprint_roundness`) rolls
+#: once pushed over: the registered meshes of the records' chips cans gave 1.0 (one in ten under
+#: 0.99), their mustard bottles 0.63-0.94, drills 0.58-0.86, cracker boxes 0.47-0.78
+ROLLING_ROUNDNESS = 0.95
 #: m, cells of the footprint within this of where it rests bear it (the map's noise, a tilt)
 SUPPORT_TOL = 0.01
 #: m, the centre must lie this far inside the box of the cells that bear it
@@ -278,6 +284,18 @@ def aligned_yaws(carried_world: np.ndarray, T_world_bin: np.ndarray) -> np.ndarr
     return (yaws + np.pi) % (2 * np.pi) - np.pi
 
 
+def footprint_roundness(points: np.ndarray) -> float:
+    """How round the points' footprint (their x, y) is: 4 pi area / perimeter^2 of its convex hull,
+    1 for a circle (pi / 4 for a square; 0 for fewer than three points or a line). A standing
+    object with a round footprint lies as a cylinder once pushed over, and rolls."""
+    xy = np.ascontiguousarray(np.asarray(points, float)[:, :2], np.float32)
+    if len(xy) < 3:
+        return 0.0
+    hull = cv2.convexHull(xy)
+    perimeter = cv2.arcLength(hull, True)
+    return float(4 * np.pi * cv2.contourArea(hull) / perimeter ** 2) if perimeter > 0 else 0.0
+
+
 def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Points ``po`` (TCP-relative, bin axes) of an object standing on its lowest points turned
     +90 deg over its bottom edge furthest along the horizontal unit ``u``: (points, pivot's
@@ -316,6 +334,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     rim = float(scene.bin_inner_extents[2])
     table = scene.table_height - T_bin[2, 3]
     obj_tcp = (carried_world - T_world_tcp[:3, 3]) @ T_world_tcp[:3, :3]  # TCP frame
+    rolls = topple_above is not None and footprint_roundness(carried_world) >= ROLLING_ROUNDNESS
     hand_tcp = hand_tcp[hand_tcp[:, 2] > -HAND_REACH] if len(hand_tcp) else hand_tcp  # z: the approach
     # turning about the vertical keeps what is lowest: the points lowest per column, once
     down = T_world_tcp[:3, :3].T @ np.array([0.0, 0.0, -1.0])
@@ -405,9 +424,11 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
                                   margin=SUPPORT_MARGIN / bmap.cell)
             # it is let go standing before the push: it must stand steady there too (a chips can let go
             # on the pile's edge tipped its own way as the hand opened, and the push sent it over the wall)
-            # and it must lie below the rim: pushed over on the pile, a chips can lying above it rolled
-            # off over the wall (the walls hold only what rests below their top)
-            variants.append(((u, d, s_p, z_p), pt) + score(rest_t, pt, steady_t & steady, above_rim=TIPPING_COST))
+            # and where it rolls lying (a round footprint standing) it must lie below the rim: pushed over
+            # on the pile, a chips can lying above it rolled off over the wall (the walls hold only what
+            # rests below their top); a box or a drill lies lower and steadier pushed over than standing
+            variants.append(((u, d, s_p, z_p), pt)
+                            + score(rest_t, pt, steady_t & steady, above_rim=TIPPING_COST if rolls else 0.0))
         for topple, pts, c, centre_z in variants:
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of

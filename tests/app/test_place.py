@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from app.place import TOPPLED_GAP, aligned_yaws, bin_map, place_poses, surface_points
+from app.place import ROLLING_ROUNDNESS, TOPPLED_GAP, aligned_yaws, bin_map, footprint_roundness, place_poses, surface_points
 from robot.scene import build_static_scene
 
 YAWS = np.linspace(-np.pi, np.pi, 16, endpoint=False)
@@ -278,6 +278,35 @@ def test_a_tall_can_lies_on_the_pile_rather_than_tower_over_it_from_a_pit_only_b
         assert (best.push is not None) == pushed
         if pushed:
             assert best.centre_z < scene.bin_inner_extents[2]
+
+
+def test_a_box_is_pushed_over_onto_the_pile_above_the_rim_where_a_can_is_left_standing(scene):
+    """The floor covered 9 cm high, 3 cm under the rim. The cracker box, held across its 7.2 cm
+    thickness, is pushed over: lying on the pile its centre rests just over the rim (12.6 cm),
+    standing it would at 19.7 cm. The chips can, whose round footprint rolls lying, is left
+    standing. (In the benches, cracker boxes pushed over onto the pile above the rim stayed in
+    29 of 32 times, standing there 44 of 54; two left standing on a full pile at 20-25 cm fell
+    over the back wall.)"""
+    hx, hy = scene.bin_inner_extents[:2] / 2
+    kw = dict(yaws=YAWS, clearance=0.03, topple_above=0.03)
+    bmap = bin_map(scene, [_layer(scene, (-hx, hx), (-hy, hy), 0.09)])
+    rim = scene.bin_inner_extents[2]
+    box, T = _held_box(scene, (BOX[1], BOX[0], BOX[2]))
+    (best, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), **kw)
+    assert best.push is not None and rim < best.centre_z < rim + 0.01
+    pts, T = _held_can(scene)
+    (best, *_), _ = place_poses(scene, bmap, T, pts, np.zeros((0, 3)), **kw)
+    assert best.push is None and best.centre_z > rim + 0.09
+
+
+def test_footprint_roundness_tells_a_can_from_a_box_a_drill_and_a_bottle():
+    can = trimesh.creation.cylinder(radius=0.0375, height=0.25, sections=48)
+    assert footprint_roundness(surface_points(can)) >= ROLLING_ROUNDNESS
+    square = trimesh.creation.box([0.075, 0.075, 0.25])
+    assert footprint_roundness(square.vertices) == pytest.approx(np.pi / 4, abs=1e-3)
+    for extents in (BOX, (0.25, 0.055, 0.19), (0.095, 0.06, 0.19)):  # cracker box, drill, mustard bottle
+        assert footprint_roundness(trimesh.creation.box(extents).vertices) < ROLLING_ROUNDNESS
+    assert footprint_roundness(np.zeros((2, 3))) == 0.0
 
 
 def test_a_centre_over_the_limit_is_taken_only_where_nothing_else_fits(scene):
