@@ -374,6 +374,16 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
     return poses
 
 
+def timed_trajectory(spec, path: np.ndarray, speed_scale: float, blend: float, timings: dict) -> Trajectory:
+    """:func:`robot.execution.path_trajectory` of a path (a validated straight approach, lift,
+    descent, rise or push), its time counted as planning (``timings["planning"]``, ms): the robot
+    computes it before it moves, as it does an RRT plan's (which ``MotionPlanner.plan`` counts)."""
+    t = time.perf_counter()
+    traj = path_trajectory(spec, path, speed_scale, blend)
+    timings["planning"] += 1000 * (time.perf_counter() - t)
+    return traj
+
+
 def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: GraspValidator, sampler,
             sampler_config, mesh_world, run_config, execution_config: ExecutionConfig,
             rng: np.random.Generator, progress=lambda m: None,
@@ -398,6 +408,10 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     home = spec.home.copy()
     timings = out.timings_ms
     timings.update(sampling=0.0, validation=0.0, planning=0.0)
+    scale, blend = run_config.approach_speed_scale, run_config.path_blend_rad
+
+    def timed(path: np.ndarray, speed: float = scale, corner: float = blend) -> Trajectory:
+        return timed_trajectory(spec, path, speed, corner, timings)
 
     # ---- 1. grasps
     def grasp_step(again=()):
@@ -445,7 +459,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         traj = plan(arm.q(), home, exclude=exclude, drive=drive)
         if traj is None:  # the straight way back, as a real cell's operator would jog it
             out.notes.append("home: no plan, moved straight")
-            traj = path_trajectory(spec, np.array([arm.q(), home]), run_config.approach_speed_scale)
+            traj = timed(np.array([arm.q(), home]), corner=0.0)
         run(Step.arm("home", traj))
 
     def no_grasp(reason: str, blocked: bool) -> AttemptResult:
@@ -500,18 +514,17 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         out.reason = f"to_pregrasp: {o.reason}"
         go_home()
         return out
-    scale, blend = run_config.approach_speed_scale, run_config.path_blend_rad
-    run(Step.arm("approach", path_trajectory(spec, g.approach, scale, blend)))
+    run(Step.arm("approach", timed(g.approach)))
     close = run(Step.gripper("close"))
     if not close.holding:
         out.reason = "missed: the gripper closed without holding anything"
         run(Step.gripper("open"))
-        run(Step.arm("retreat", path_trajectory(spec, g.approach[::-1], scale, blend)))
+        run(Step.arm("retreat", timed(g.approach[::-1])))
         go_home(exclude=(target,))
         return out
     if close.details.get("holding_body") is not None:
         held_body.append(int(close.details["holding_body"]))
-    run(Step.arm("lift", path_trajectory(spec, g.lift_path, scale, blend)))
+    run(Step.arm("lift", timed(g.lift_path)))
     state = gripper_state(world, execution_config)
     if not state.holding:
         out.reason = "dropped during the lift"
@@ -580,13 +593,13 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if transfer is None:
         out.reason = why
         # put it back down where it was, let go and leave
-        run(Step.arm("lower", path_trajectory(spec, g.lift_path[::-1], scale, blend)))
+        run(Step.arm("lower", timed(g.lift_path[::-1])))
         run(Step.gripper("open"))
-        run(Step.arm("retreat", path_trajectory(spec, g.approach[::-1], scale, blend)))
+        run(Step.arm("retreat", timed(g.approach[::-1])))
         go_home(exclude=(target,))
         return out
     if higher is not None:
-        run(Step.arm("lift_higher", path_trajectory(spec, higher, scale, blend)))
+        run(Step.arm("lift_higher", timed(higher)))
     def lost_here() -> None:
         # where the hand lost it: the TCP and the carried body's footprint as the twin holds it there
         T_tcp = validator.ik.tcp(arm.q()[None])[0]
@@ -617,7 +630,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         why = f"a load of {load:.1f} N on the open hand"
         up = _straight_up(validator, arm.q(), FREE_HAND_RISE)
         if up is not None and planner.valid_with(twin, up[1:], exclude=(target,)).all():
-            run(Step.arm("free_hand_up", path_trajectory(spec, up, scale, blend)))
+            run(Step.arm("free_hand_up", timed(up)))
         drive = float(gripper_state(world, execution_config).drive)
         t = time.perf_counter()
         q_bin, whynot, _ = place_configuration(planner, validator, twin, T_world_tcp_grasp=g.grasp.T_world_tcp,
@@ -673,7 +686,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                             depth=z_low - floor - run_config.release_height, ignore=in_bin)
     timings["planning"] += 1000 * (time.perf_counter() - t)
     if down is not None:
-        o = run(Step.arm("lower_into_bin", path_trajectory(spec, down, scale, blend), carrying=target,
+        o = run(Step.arm("lower_into_bin", timed(down), carrying=target,
                          until="touchdown"))
     T_release = validator.ik.tcp(arm.q()[None])[0]
     out.T_world_released = T_release @ T_tcp_obj  # where the robot let it go
@@ -693,7 +706,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         if path is None:
             out.notes.append("push over: no free straight path; left standing")
         else:
-            run(Step.arm("push_over", path_trajectory(spec, path, scale, blend)))
+            run(Step.arm("push_over", timed(path)))
             out.T_world_released = pose.toppled(out.T_world_released, T_release)
             out.notes.append(f"pushed over: {np.linalg.norm(pose.push):.3f} m")
     t = time.perf_counter()
@@ -703,7 +716,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     if rise is not None:  # up and away from what lies in the bin before turning home
         if risen < height:
             out.notes.append(f"rose {risen:.3f} m after the release, not {height:.3f} (out of reach higher)")
-        run(Step.arm("rise", path_trajectory(spec, rise, scale, blend)))
+        run(Step.arm("rise", timed(rise)))
     after = gripper_state(world, execution_config)
     if (after.holding_body is not None or after.holding) and rise is not None:
         # came up with it: the opening was stopped (a neighbour in the bin against a finger); clear
@@ -720,7 +733,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             timings["planning"] += 1000 * (time.perf_counter() - t)
             if path is None:
                 continue
-            run(Step.arm("turn_wrist", path_trajectory(spec, path, scale, blend)))
+            run(Step.arm("turn_wrist", timed(path)))
             after = gripper_state(world, execution_config)
             if not (after.holding_body is not None or after.holding):
                 out.notes.append(f"wedged in the open hand: turned the wrist {np.rad2deg(turn):+.0f} deg over the bin, "
@@ -955,9 +968,9 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
     run(Step.gripper("close"))
     o = run(Step.arm("to_prepush", to))
     if o.success:
-        run(Step.arm("push_down", path_trajectory(spec, best[2], scale, blend)))
-        run(Step.arm("push_aside", path_trajectory(spec, best[3], scale, blend)))
-        run(Step.arm("push_rise", path_trajectory(spec, best[4], scale, blend)))
+        run(Step.arm("push_down", timed_trajectory(spec, best[2], scale, blend, timings)))
+        run(Step.arm("push_aside", timed_trajectory(spec, best[3], scale, blend, timings)))
+        run(Step.arm("push_rise", timed_trajectory(spec, best[4], scale, blend, timings)))
     run(Step.gripper("open"))
     go_home(exclude=(target,))
     d = float(np.linalg.norm(p.shift))

@@ -431,20 +431,38 @@ def _corner_blends(path: np.ndarray, blend: float, problem: PlanningProblem | No
     return d
 
 
+#: TOPPRA grid: straight segments get points at most 1/GRID_STRAIGHT of the piece's length apart,
+#: at least 4 each; a blend gets from 4 (a corner nearly straight on, as along the IK'd approach
+#: and lift) to GRID_BLEND points, by how far it turns (GRID_BLEND at a quarter turn or more: |q'|
+#: varies along it). Against 400 and a fixed 32, on 60 random paths: the same limits held (99 %
+#: of them, the headroom given), 0.2 % longer durations, 1.8x faster (29 -> 16 ms a piece).
+GRID_STRAIGHT, GRID_BLEND = 50, 16
+
+
+@lru_cache(maxsize=64)
+def _constraints(vel: tuple, acc: tuple) -> tuple:
+    """TOPPRA's joint velocity and acceleration constraints for these limits, built once (each
+    build formats its limits into a message: a sixth of a short piece's time)."""
+    return (toppra.constraint.JointVelocityConstraint(np.array(vel)),
+            toppra.constraint.JointAccelerationConstraint(np.array(acc)))
+
+
 def _toppra_piece(pts, d, vel, acc, dt):
     """Rest-to-rest TOPPRA along the blended path through ``pts``; (t, q, qd, qdd) or None."""
     pp = _blended_ppoly(pts, d)
     x = pp.x
-    h = x[-1] / 400
-    curved = np.any(pp.c[0] != 0, axis=1)  # blends get a dense grid: |q'| varies there
-    grid = [np.linspace(x[i], x[i + 1], max(32 if curved[i] else 4,
+    h = x[-1] / GRID_STRAIGHT
+    quad = pp.c[0]  # q'' / 2 per piece: zero on the straight segments
+    curved = np.any(quad != 0, axis=1)
+    turn = 2 * np.linalg.norm(quad, axis=1) * np.diff(x)  # |u2 - u1| across a blend
+    n_blend = np.clip(np.ceil(GRID_BLEND * turn / (np.pi / 2)), 4, GRID_BLEND).astype(int)
+    grid = [np.linspace(x[i], x[i + 1], max(n_blend[i] if curved[i] else 4,
                                             int(np.ceil((x[i + 1] - x[i]) / h))) + 1)
             for i in range(len(x) - 1)]
     eps = 1e-4 * min(np.diff(x).min(), h) / 4
     # a grid point just left of every junction: both one-sided q'' get constrained
     grid = np.unique(np.concatenate(grid + [x[1:-1] - eps]))
-    constraints = [toppra.constraint.JointVelocityConstraint(vel),
-                   toppra.constraint.JointAccelerationConstraint(acc)]
+    constraints = list(_constraints(tuple(map(float, vel)), tuple(map(float, acc))))
     try:
         algo = toppra.algorithm.TOPPRA(constraints, _PPolyPath(pp), gridpoints=grid,
                                        parametrizer="ParametrizeConstAccel")
