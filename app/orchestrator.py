@@ -82,7 +82,8 @@ on the table, %), ``disagreements`` (attempts whose claimed placement differs fr
 ``makespan_s`` = ``compute_s`` +
 ``motion_s`` (compute: perception, twin bodies, grasps and planning; motion: the executed steps'
 simulated duration at the robot's limits), ``compute_per_object_s`` (per attempt: its share of its
-frame's perception, plus its grasps and planning), ``twin_per_object_s`` (its share of building
+frame's perception, plus its grasps and planning — the RRT plans, the place's choice and the
+time parameterisation of the straight paths it executes — and observing its outcome), ``twin_per_object_s`` (its share of building
 the frame's twin bodies, apart: the convex decomposition dominates it), per-stage timings (mean,
 std, median, n; ms).
 """
