@@ -725,20 +725,28 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                          f"closed): opened again")
         run(Step.gripper("open"))
         after = gripper_state(world, execution_config)
+        turned, wrist = [], float(arm.q()[-1])
         for turn in (WRIST_TURNS if after.holding_body is not None or after.holding else ()):
             # wedged across the open fingers (a mustard bottle turned in the grasp spans 9.5 cm of
             # the 8.9 cm opening): a quarter turn of the wrist over the bin shakes it off there
             t = time.perf_counter()
-            path = _turn_wrist(planner, twin, arm.q(), turn, exclude=(target, *in_bin), drive=float(after.drive))
+            path = _turn_wrist(planner, twin, arm.q(), wrist + turn - float(arm.q()[-1]), exclude=(target, *in_bin),
+                               drive=float(after.drive))
             timings["planning"] += 1000 * (time.perf_counter() - t)
             if path is None:
                 continue
             run(Step.arm("turn_wrist", timed(path)))
+            turned.append(f"{np.rad2deg(turn):+.0f} deg")
             after = gripper_state(world, execution_config)
             if not (after.holding_body is not None or after.holding):
-                out.notes.append(f"wedged in the open hand: turned the wrist {np.rad2deg(turn):+.0f} deg over the bin, "
+                out.notes.append(f"wedged in the open hand: turned the wrist {', then '.join(turned)} over the bin, "
                                  f"and it fell")
                 break
+        else:
+            if turned or after.holding_body is not None or after.holding:
+                out.notes.append("wedged in the open hand: " + (f"turned the wrist {', then '.join(turned)} over the "
+                                                                  "bin, still held" if turned else
+                                                                  "no free wrist turn over the bin"))
     stayed = after.holding_body is not None or after.holding
     if stayed:  # wedged between the open fingers: came up with them
         out.placed = False
@@ -1070,11 +1078,11 @@ def _rise(validator: GraspValidator, q: np.ndarray, height: float) -> tuple[np.n
 
 #: the fractions of the release rise tried, highest first, where the full rise is out of reach
 RISE_FRACTIONS = (1.0, 0.75, 0.5, 0.25)
-#: rad, the wrist turns tried in order, each from where the last left it (a quarter turn, then a
-#: half turn back: a quarter turn the other way from the start), to shake off an object wedged
-#: across the open fingers after the release. Replayed on the three wedged objects of the records
-#: (two mustard bottles, a cracker box), a quarter turn one way freed all three, the other way one.
-WRIST_TURNS = (np.pi / 2, -np.pi)
+#: rad, the wrist turns tried in order (from where the wrist was after the release: a quarter turn,
+#: then a quarter turn the other way) to shake off an object wedged across the open fingers after
+#: the release. Replayed on the three wedged objects of the records (two mustard bottles, a
+#: cracker box), a quarter turn one way freed all three, the other way one.
+WRIST_TURNS = (np.pi / 2, -np.pi / 2)
 
 
 def _turn_wrist(planner: MotionPlanner, twin, q: np.ndarray, turn: float, *, exclude=(),
