@@ -410,8 +410,8 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
     timings.update(sampling=0.0, validation=0.0, planning=0.0)
     scale, blend = run_config.approach_speed_scale, run_config.path_blend_rad
 
-    def timed(path: np.ndarray, speed: float = scale, corner: float = blend) -> Trajectory:
-        return timed_trajectory(spec, path, speed, corner, timings)
+    def timed(path: np.ndarray, corner: float = blend) -> Trajectory:
+        return timed_trajectory(spec, path, scale, corner, timings)
 
     # ---- 1. grasps
     def grasp_step(again=()):
@@ -718,7 +718,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             out.notes.append(f"rose {risen:.3f} m after the release, not {height:.3f} (out of reach higher)")
         run(Step.arm("rise", timed(rise)))
     after = gripper_state(world, execution_config)
-    if (after.holding_body is not None or after.holding) and rise is not None:
+    if _in_hand(after) and rise is not None:
         # came up with it: the opening was stopped (a neighbour in the bin against a finger); clear
         # of them now, over the bin, the hand opens again
         out.notes.append(f"still holding after the rise (the opening stopped at {after.fraction_closed:.2f} "
@@ -726,7 +726,7 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         run(Step.gripper("open"))
         after = gripper_state(world, execution_config)
         turned, wrist = [], float(arm.q()[-1])
-        for turn in (WRIST_TURNS if after.holding_body is not None or after.holding else ()):
+        for turn in (WRIST_TURNS if _in_hand(after) else ()):
             # wedged across the open fingers (a mustard bottle turned in the grasp spans 9.5 cm of
             # the 8.9 cm opening): a quarter turn of the wrist over the bin shakes it off there
             t = time.perf_counter()
@@ -738,16 +738,16 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             run(Step.arm("turn_wrist", timed(path)))
             turned.append(f"{np.rad2deg(turn):+.0f} deg")
             after = gripper_state(world, execution_config)
-            if not (after.holding_body is not None or after.holding):
+            if not _in_hand(after):
                 out.notes.append(f"wedged in the open hand: turned the wrist {', then '.join(turned)} over the bin, "
                                  f"and it fell")
                 break
         else:
-            if turned or after.holding_body is not None or after.holding:
+            if _in_hand(after):  # every turn tried (or none free), still there
                 out.notes.append("wedged in the open hand: " + (f"turned the wrist {', then '.join(turned)} over the "
                                                                   "bin, still held" if turned else
                                                                   "no free wrist turn over the bin"))
-    stayed = after.holding_body is not None or after.holding
+    stayed = _in_hand(after)
     if stayed:  # wedged between the open fingers: came up with them
         out.placed = False
         out.reason = "the object stayed in the hand after the release"
@@ -1074,6 +1074,12 @@ def _rise(validator: GraspValidator, q: np.ndarray, height: float) -> tuple[np.n
         if path is not None:
             return path, f * height
     return None, 0.0
+
+
+def _in_hand(state: GripperState) -> bool:
+    """Whether the gripper reads as holding something: judged holding, or both fingers pushing on
+    one body (an object wedged across the open fingers)."""
+    return state.holding_body is not None or state.holding
 
 
 #: the fractions of the release rise tried, highest first, where the full rise is out of reach
