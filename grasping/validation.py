@@ -385,20 +385,28 @@ class GraspValidator:
         return self._line(g.pregrasp(), g.T_world_tcp), self._line(g.T_world_tcp, g.lift(self.config.lift_height))
 
     def _solve_pregrasps(self, T: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """IK of the TCP poses ``T`` (m, 4, 4) seeded from home, then ``ik_restarts`` rounds of
-        random seeds for those still beyond the tolerances, each keeping the better residual:
-        (m, n) configurations, (m,) position and rotation residuals."""
+        """IK of the TCP poses ``T`` (m, 4, 4) seeded from home, then, for those still beyond the
+        tolerances, ``ik_restarts`` random seeds each, solved together: the first seed that
+        reaches the pose, else the lowest residual. Returns (m, n) configurations, (m,) position
+        and rotation residuals."""
         cfg, ik = self.config, self.ik
         pos_tol, rot_tol = cfg.ik_position_tolerance, math.radians(cfg.ik_rotation_tolerance_deg)
         Q, pe, re = ik.solve(T, np.repeat(self.spec.home[None], len(T), axis=0), cfg.ik_iterations)
+        miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
+        k = cfg.ik_restarts
+        if not (len(miss) and k):
+            return Q, pe, re
         lo, hi = np.maximum(ik.lower, -np.pi), np.minimum(ik.upper, np.pi)
-        for _ in range(cfg.ik_restarts):
-            miss = np.flatnonzero((pe > pos_tol) | (re > rot_tol))
-            if not len(miss):
-                break
-            q2, pe2, re2 = ik.solve(T[miss], rng.uniform(lo, hi, (len(miss), len(lo))), cfg.ik_iterations)
-            better = pe2 + ROT_WEIGHT * re2 < pe[miss] + ROT_WEIGHT * re[miss]
-            Q[miss[better]], pe[miss[better]], re[miss[better]] = q2[better], pe2[better], re2[better]
+        seeds = rng.uniform(lo, hi, (k, len(miss), len(lo)))  # restart j of miss i: seeds[j, i]
+        q2, pe2, re2 = ik.solve(np.tile(T[miss], (k, 1, 1)), seeds.reshape(-1, len(lo)), cfg.ik_iterations)
+        q2, pe2, re2 = q2.reshape(k, len(miss), -1), pe2.reshape(k, -1), re2.reshape(k, -1)
+        reached = (pe2 <= pos_tol) & (re2 <= rot_tol)
+        pick = np.where(reached.any(axis=0), np.argmax(reached, axis=0), np.argmin(pe2 + ROT_WEIGHT * re2, axis=0))
+        cols = np.arange(len(miss))
+        better = pe2[pick, cols] + ROT_WEIGHT * re2[pick, cols] < pe[miss] + ROT_WEIGHT * re[miss]
+        better |= reached[pick, cols]
+        sel = miss[better]
+        Q[sel], pe[sel], re[sel] = q2[pick, cols][better], pe2[pick, cols][better], re2[pick, cols][better]
         return Q, pe, re
 
     def _reachability(self, results: list[GraspResult], env: CollisionScene, full: CollisionScene,

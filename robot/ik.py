@@ -18,10 +18,15 @@ import numpy as np
 
 from perception.transforms import rotation_vectors
 
-__all__ = ["BatchIK", "TrackFailure", "ROT_WEIGHT", "MAX_STEP"]
+__all__ = ["BatchIK", "TrackFailure", "ROT_WEIGHT", "MAX_STEP", "STALL_WINDOW", "STALL_TOL"]
 
 ROT_WEIGHT = 0.3  # m per rad: how rotation errors weigh against position errors in the IK
 MAX_STEP = 0.3  # rad, largest joint change per IK iteration
+#: A row stops once its residual (position + ROT_WEIGHT x rotation, m) has not fallen by STALL_TOL
+#: in STALL_WINDOW iterations: a target out of reach (or behind a joint limit) settles at its
+#: closest configuration within ~20 iterations and would otherwise spend all of them there.
+STALL_WINDOW = 10
+STALL_TOL = 1e-4  # m
 
 
 @dataclass(frozen=True)
@@ -96,9 +101,11 @@ class BatchIK:
         return pe, re
 
     def solve(self, targets: np.ndarray, seeds: np.ndarray, iterations: int, pos_tol: float = 5e-4,
-              rot_tol: float = math.radians(0.25)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              rot_tol: float = math.radians(0.25), stall_window: int = STALL_WINDOW
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Iterate from ``seeds`` (m, n) toward ``targets`` (m, 4, 4), each row until within
-        ``pos_tol`` (m) and ``rot_tol`` (rad), clamped to the joint limits.
+        ``pos_tol`` (m) and ``rot_tol`` (rad), clamped to the joint limits, or until its residual
+        has not fallen by :data:`STALL_TOL` in ``stall_window`` iterations (0: never).
 
         Returns (m, n) configurations and their (m,) position and rotation residuals."""
         targets = np.asarray(targets, float)
@@ -107,6 +114,8 @@ class BatchIK:
         active = np.ones(m, bool)
         pe = np.full(m, np.inf)
         re = np.full(m, np.inf)
+        best = np.full(m, np.inf)  # the lowest residual so far, and the iterations since it fell
+        since = np.zeros(m, np.intp)
         eye = np.eye(6)
         for _ in range(int(iterations) + 1):
             idx = np.flatnonzero(active)
@@ -119,6 +128,12 @@ class BatchIK:
             dr = rotation_vectors(tgt[:, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1)))
             pe[idx], re[idx] = np.linalg.norm(dp, axis=1), np.linalg.norm(dr, axis=1)
             done = (pe[idx] <= pos_tol) & (re[idx] <= rot_tol)
+            if stall_window > 0:
+                score = pe[idx] + ROT_WEIGHT * re[idx]
+                fell = score < best[idx] - STALL_TOL
+                best[idx[fell]] = score[fell]
+                since[idx] = np.where(fell, 0, since[idx] + 1)
+                done |= since[idx] >= stall_window
             active[idx[done]] = False
             keep = ~done
             if not keep.any() or _ == iterations:

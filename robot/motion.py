@@ -6,7 +6,10 @@ Two resolutions, two scenes
 The planner checks states against the model as it stands — its scene grown by
 ``planning.collision_margin`` (``CollisionScene(margin=...)``), the gripper drive and any attached
 object — and edges at the *planning* resolution: at most ``max_joint_step_deg`` per joint and
-``max_ee_step_m`` of TCP motion between checked states. Every output trajectory is then re-checked
+``max_ee_step_m`` of TCP motion between checked states, both coarser where the scene is grown by
+more than ``max_ee_step_m`` (the carry margin), by the margin over the step
+(:func:`margin_coarsening`, at most 4x), so that the clearance kept between checked states is the
+same fraction of the margin. Every output trajectory is then re-checked
 at the *dense* resolution (``recheck_joint_step_deg``, ``recheck_ee_step_m``) against the **exact**
 scene (margin 0, passed as ``check_scene``), and one failing that re-check is never returned.
 
@@ -65,14 +68,34 @@ def finite_limits(model: RobotCollisionModel) -> tuple[np.ndarray, np.ndarray]:
     return np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
 
 
-def _steps(planning_config, dense: bool, refine: int) -> tuple[float, float]:
-    """(joint step rad, TCP step m) of a resolution."""
+#: Largest factor by which a wide margin coarsens the planning resolution (:func:`margin_coarsening`).
+MAX_COARSENING = 4.0
+
+
+def margin_coarsening(planning_config, margin: float) -> float:
+    """How much coarser than ``max_joint_step_deg`` / ``max_ee_step_m`` the planning resolution
+    may be in a scene grown by ``margin`` (m): ``margin / max_ee_step_m``, between 1 and
+    :data:`MAX_COARSENING`.
+
+    Between two checked states a point moving a chord of length ``d`` keeps at least
+    ``sqrt(m^2 - d^2 / 4)`` of the clearance ``m`` both ends keep (module notes). At the default
+    (5 mm steps, a 5 mm margin) that is 87 % of the margin; a TCP step equal to the margin keeps
+    the same fraction at any margin. The carry margin (4 cm) thus plans at 2 cm TCP steps and 4 deg
+    joint steps: points 15 cm further out than the TCP (a carried object's far end) move about
+    3 cm per step and keep 3.7 of the 4 cm. The dense, exact re-check is unchanged."""
+    return float(np.clip(margin / planning_config.max_ee_step_m, 1.0, MAX_COARSENING))
+
+
+def _steps(planning_config, dense: bool, refine: int, margin: float = 0.0) -> tuple[float, float]:
+    """(joint step rad, TCP step m) of a resolution; the planning one coarsened for ``margin``
+    (m, :func:`margin_coarsening`)."""
     if not (isinstance(refine, (int, np.integer)) and refine >= 1):
         raise ValueError(f"refine must be an integer >= 1, got {refine!r}")
     c = planning_config
     joint_deg = c.recheck_joint_step_deg if dense else c.max_joint_step_deg
     ee_step = c.recheck_ee_step_m if dense else c.max_ee_step_m
-    return float(np.deg2rad(joint_deg)) / refine, ee_step / refine
+    coarse = 1.0 if dense else margin_coarsening(c, margin)
+    return float(np.deg2rad(joint_deg)) * coarse / refine, ee_step * coarse / refine
 
 
 def problem_for(model: RobotCollisionModel, planning_config, *, dense: bool = False,
@@ -87,7 +110,8 @@ def problem_for(model: RobotCollisionModel, planning_config, *, dense: bool = Fa
     planning_config : PlanningConfig
     dense : bool
         False: the planning resolution (``max_joint_step_deg`` per joint, ``max_ee_step_m`` of TCP
-        motion per checked step); True: the re-check resolution (``recheck_joint_step_deg``,
+        motion per checked step; both coarser in a scene grown by more than ``max_ee_step_m``, see
+        :func:`margin_coarsening`); True: the re-check resolution (``recheck_joint_step_deg``,
         ``recheck_ee_step_m``).
     refine : int >= 1
         Divide both step sizes by this factor.
@@ -98,7 +122,7 @@ def problem_for(model: RobotCollisionModel, planning_config, *, dense: bool = Fa
         Limits (n,) rad, ``is_valid = model.is_valid``, ``max_step`` rad, ``edge_extra(a, b) =
         model.tcp_step_count(a, b, ee_step)``.
     """
-    joint_step, ee_step = _steps(planning_config, dense, refine)
+    joint_step, ee_step = _steps(planning_config, dense, refine, model.scene.margin)
     lower, upper = finite_limits(model)
 
     def edge_extra(a: np.ndarray, b: np.ndarray) -> int:

@@ -52,6 +52,6 @@ def reference_ms(config, repeats: int = 3) -> float:
         for q in Q:
             model.is_valid(q)
         for _ in range(SOLVES):
-            ik.solve(targets, seeds, 80)
+            ik.solve(targets, seeds, 80, stall_window=0)  # the workload as first defined
         times.append(1000 * (time.perf_counter() - t))
     return float(np.median(times))

@@ -179,6 +179,24 @@ def test_batch_ik_solves_and_its_jacobian_is_the_derivative(validator):
         assert np.allclose(w, J[3:, k], atol=1e-5)
 
 
+def test_pregrasp_restarts_reach_what_home_does_not_and_keep_what_it_does(twin, validator):
+    ik, home = validator.ik, validator.spec.home
+    rng = np.random.default_rng(5)
+    lo, hi = np.maximum(ik.lower, -np.pi), np.minimum(ik.upper, np.pi)
+    targets = ik.tcp(rng.uniform(lo, hi, (40, len(home))))  # reachable by construction, many far from home
+    cfg = validator.config
+    tol = (cfg.ik_position_tolerance, math.radians(cfg.ik_rotation_tolerance_deg))
+    q0, pe0, re0 = ik.solve(targets, np.repeat(home[None], 40, axis=0), cfg.ik_iterations)
+    from_home = (pe0 <= tol[0]) & (re0 <= tol[1])
+    Q, pe, re = validator._solve_pregrasps(targets, np.random.default_rng(0))
+    reached = (pe <= tol[0]) & (re <= tol[1])
+    assert not from_home.all() and reached.sum() > from_home.sum()
+    assert np.array_equal(Q[from_home], q0[from_home])  # home's solutions stand
+    fk_pe, fk_re = ik.errors(Q, targets)
+    assert np.allclose(fk_pe, pe) and np.allclose(fk_re, re)  # the residuals are those of the returned joints
+    assert np.all(pe + 0.3 * re <= pe0 + 0.3 * re0 + 1e-12)  # never worse than from home
+
+
 def test_unknown_target_is_named(twin, validator, candidates):
     with pytest.raises(KeyError, match="nope"):
         validator.validate(candidates[:1], twin, "nope")

@@ -42,3 +42,27 @@ def test_track_reports_a_jump():
     (q,), _, _ = ik.solve(T[None], spec.home[None], 200)
     paths, fails = ik.track([_line(T, 0.10, 1)], q[None], 20, *TOL, max_jump=1e-4)  # 10 cm in one step
     assert paths == [None] and fails[0].kind == "jump" and fails[0].step == 1 and fails[0].jump > 1e-4
+
+
+def test_a_target_out_of_reach_stops_early_at_its_closest_and_one_in_reach_is_still_solved():
+    ik, spec = _ik()
+    near, far = top_down([0.40, 0.0, 0.85]), top_down([1.60, 0.0, 0.85])  # 1.6 m out: beyond the reach
+    seeds = np.repeat(spec.home[None], 2, 0)
+    iterations = []
+    real_fk = ik.kin.fk
+
+    def counting_fk(Q, *a, **k):
+        iterations.append(len(Q))
+        return real_fk(Q, *a, **k)
+
+    ik.kin.fk = counting_fk
+    try:
+        Q, pe, re = ik.solve(np.array([near, far]), seeds, 500)
+    finally:
+        ik.kin.fk = real_fk
+    assert pe[0] <= 5e-4 and re[0] <= np.deg2rad(0.25)
+    assert len(iterations) < 100  # not 500: the far row settled and stopped
+    # where it stopped is as close as the full 500 iterations get (within the stall tolerance)
+    Q_full, pe_full, re_full = ik.solve(far[None], spec.home[None], 500, stall_window=0)
+    assert pe[1] + 0.3 * re[1] <= pe_full[0] + 0.3 * re_full[0] + 2e-3
+    assert pe[1] > 0.5  # still out of reach

@@ -8,7 +8,8 @@ from app.config import Config
 from perception.transforms import pose_to_matrix
 from robot.arm import top_down
 from robot.collision import CollisionScene, RobotCollisionModel
-from robot.motion import dense_check, dense_states, plan_motion, problem_for, using_scene
+from robot.motion import (MAX_COARSENING, dense_check, dense_states, margin_coarsening, plan_motion, problem_for,
+                          using_scene)
 from robot.planning import check_trajectory, edge_valid, interpolate, time_parameterize
 from robot.world import World
 
@@ -70,6 +71,22 @@ def test_problem_resolutions(setup):
     assert coarse.is_valid(model.spec.home)
     with pytest.raises(ValueError, match="refine"):
         problem_for(model, pc, refine=0)
+
+
+def test_a_wide_margin_coarsens_the_planning_resolution_but_not_the_dense_one(setup):
+    config, _, model, _, _ = setup
+    pc = config.planning
+    a, b = model.spec.home, model.spec.home + 0.6
+    assert margin_coarsening(pc, pc.max_ee_step_m / 2) == 1.0  # never finer than configured
+    assert margin_coarsening(pc, 1.0) == MAX_COARSENING
+    with using_scene(model, CollisionScene(0.02)):  # 2 cm: 4x the 5 mm step, within the cap
+        k = margin_coarsening(pc, 0.02)
+        assert k == pytest.approx(min(0.02 / pc.max_ee_step_m, MAX_COARSENING))
+        coarse, dense = problem_for(model, pc), problem_for(model, pc, dense=True)
+        assert np.allclose(coarse.max_step, k * np.deg2rad(pc.max_joint_step_deg))
+        assert coarse.edge_extra(a, b) == model.tcp_step_count(a, b, k * pc.max_ee_step_m)
+        assert np.allclose(dense.max_step, np.deg2rad(pc.recheck_joint_step_deg))
+        assert dense.edge_extra(a, b) == model.tcp_step_count(a, b, pc.recheck_ee_step_m)
 
 
 def test_dense_states_are_those_of_interpolate(setup):
