@@ -89,7 +89,6 @@ std, median, n; ms).
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -310,11 +309,7 @@ class Runner:
         self.motion_s = 0.0
         self.judge = _TruthJudge(world)
         t = time.perf_counter()
-        vcfg = config.grasping.validation
-        # a pick tries grasp_options valid grasps at most: trials past that many held go unused
-        # (the first that hold, in score order, are the same ones)
-        stop = min(vcfg.physics_stop_after or self.rc.grasp_options, self.rc.grasp_options)
-        vcfg = dataclasses.replace(vcfg, physics_stop_after=stop)
+        vcfg = config.grasping.validation  # a pick runs its physics trials one at a time (app.pick.held_in_turn)
         self.validator = GraspValidator(twin.arm.spec, twin.arm.T_world_base, vcfg,
                                         GripperModel.for_robot(twin.arm.spec.name), execution=config.execution)
         self.planner = MotionPlanner(twin, config.planning, config.collision)

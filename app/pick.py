@@ -4,8 +4,9 @@ steps executed in the world, and what the robot observed.
 Order of an attempt (:func:`attempt`):
 
 1. **grasps** — the configured sampler on the target's registered mesh, validated in the twin
-   (:class:`grasping.validation.GraspValidator`); the valid ones in score order, those like a
-   grasp that failed on the object before (``failed_grasps``) last. Where none is
+   (:class:`grasping.validation.GraspValidator`): collision and reachability for all, then the
+   physics trial one grasp at a time, as the next is needed (:func:`held_in_turn`), in score
+   order, those like a grasp that failed on the object before (``failed_grasps``) last. Where none is
    valid and some were rejected only by the target body's convex parts, not by its mesh (a hull
    filling a waist), the body is decomposed again finer (``bodies.refine_threshold``) and the
    grasps sampled and validated again, once.
@@ -50,6 +51,7 @@ body it does not hold — are recorded apart; a successful attempt is placed wit
 """
 from __future__ import annotations
 
+import itertools
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -59,7 +61,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from grasping.validation import GraspResult, GraspValidator
+from grasping.validation import GraspResult, GraspResults, GraspValidator
 from perception.transforms import invert, transform_points
 from app.beside_bin import beside_bin_bounds
 from app.place import MAP_REACH, PlacePose, aligned_yaws, bin_map, footprint_rect, place_poses, surface_points
@@ -422,21 +424,23 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                          is_collision_free=free)
         grasps = list(grasps) + list(again)  # the grasps a refinement was for, checked on the new body
         timings["sampling"] += 1000 * (time.perf_counter() - t)
-        results = validator.validate(grasps, twin, target, physics=True, checked=free) if grasps else []
+        # the physics trials wait for held_in_turn: only the first that hold are needed
+        results = validator.validate(grasps, twin, target, physics=False, checked=free) if grasps else GraspResults()
         if grasps:
             timings["validation"] += results.seconds * 1000
         checked = list(free.verdicts.values()) if free is not None else list(results)
-        return grasps, results, checked
+        held = held_in_turn(validator, twin, target, results, failed_grasps, mesh_world, timings, out.notes)
+        return grasps, results, checked, held, next(held, None)
 
-    grasps, results, checked = grasp_step()
-    if refine is not None and not any(r.valid for r in results):
+    grasps, results, checked, held, first = grasp_step()
+    if refine is not None and first is None:
         t = time.perf_counter()
         hidden = validator.hidden_by_decomposition(checked, mesh_world, target)
         timings["validation"] += 1000 * (time.perf_counter() - t)
         note = refine() if hidden else None
         if note:
             out.notes.append(f"{len(hidden)} grasps met only the body's convex parts, not its mesh: {note}")
-            grasps, results, checked = grasp_step(again=[r.grasp for r in hidden])
+            grasps, results, checked, held, first = grasp_step(again=[r.grasp for r in hidden])
     def plan(start, goal, **kw) -> Trajectory | None:
         m = planner.plan(twin, start, goal, rng=rng, **kw)
         timings["planning"] += m.seconds * 1000
@@ -480,32 +484,30 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
         return no_grasp("no grasp candidates on the mesh" if checked
                         else f"no grasp candidates on the mesh ({fits_no_hand(mesh_world, validator.gripper)})",
                         blocked=bool(checked))
-    out.grasp_results = list(results)
-    valid = sorted(results.valid, key=lambda r: -r.grasp.score)
-    if not valid and run_config.physics_fallback:
-        valid = physics_fallback(results)
-        if valid:
+    out.grasp_results = results
+    fallback = []
+    if first is None and run_config.physics_fallback:
+        fallback = physics_fallback(results)
+        if fallback:
             out.notes.append(f"no grasp passed the physics trial ({_why(results)}); tried the "
-                             f"{min(len(valid), run_config.grasp_options)} that held best in it, "
-                             f"first: {valid[0].reason}")
-    if not valid:
+                             f"{min(len(fallback), run_config.grasp_options)} that held best in it, "
+                             f"first: {fallback[0].reason}")
+    if first is None and not fallback:
         return no_grasp(f"no valid grasp among {len(grasps)} candidates ({_why(results)})", blocked=True)
-    if failed_grasps:
-        like = [like_failed(grasp_in_object(r.grasp.T_world_tcp, mesh_world), failed_grasps) for r in valid]
-        if any(like):
-            valid = [r for r, k in zip(valid, like) if not k] + [r for r, k in zip(valid, like) if k]
-            out.notes.append(f"{sum(like)} of {len(valid)} valid grasps like one that failed on it before: tried last")
 
     # ---- 2. to the pre-grasp of the first valid grasp that plans
-    to_pre = None
-    for r in valid[:run_config.grasp_options]:
+    to_pre, tried = None, []
+    options = iter(fallback) if first is None else itertools.chain([first], held)
+    for r in itertools.islice(options, run_config.grasp_options):
+        tried.append(r)
         to_pre = plan(out.q_start, r.q_pregrasp)
         if to_pre is not None:
             out.grasp = r
             break
+    held.close()  # the trials not run say so
     if to_pre is None:
-        out.grasp = valid[0]
-        out.reason = f"planning to the pre-grasp failed for the {min(len(valid), run_config.grasp_options)} best " \
+        out.grasp = tried[0]
+        out.reason = f"planning to the pre-grasp failed for the {len(tried)} best " \
                      f"valid grasps: {out.planned[-1]['reason']}"
         return out
     g = out.grasp
@@ -1040,6 +1042,50 @@ def _push_paths(validator: GraspValidator, p: PushPlan, q0: np.ndarray, lift: fl
         if why is None:
             return (q[0], down, along, up), None
     return None, why
+
+
+def held_in_turn(validator: GraspValidator, twin, target: str, results, failed_grasps, mesh_world,
+                 timings: dict, notes: list):
+    """The grasps of ``results`` (validated with ``physics=False``) that hold in the physics trial,
+    each trial run when the next grasp is asked for (:meth:`GraspValidator.physics_trial`, its time
+    counted as validation): the reachable ones best score first, those like a grasp that failed on
+    the object before (``failed_grasps``, :func:`like_failed`) last, at most
+    ``physics_trials`` trials. A pick needs only the first that holds and plans; trials past it
+    (``physics_stop_after`` of them, run ahead, took a third of the validation) are not run. When
+    the generator is closed or runs out, the grasps never tried say why. Every result counts its
+    physics (``physics_enabled``): an untried one is not valid."""
+    cfg = validator.config
+    order = sorted((r for r in results if r.checks["collision"] and r.checks["reachable"]),
+                   key=lambda r: -r.grasp.score)
+    for r in results:
+        r.physics_enabled = cfg.physics_trials > 0
+    if failed_grasps and order:
+        like = [like_failed(grasp_in_object(r.grasp.T_world_tcp, mesh_world), failed_grasps) for r in order]
+        if any(like):
+            order = [r for r, k in zip(order, like) if not k] + [r for r, k in zip(order, like) if k]
+            notes.append(f"{sum(like)} of {len(order)} reachable grasps like one that failed on it before: "
+                         "tried last")
+    if cfg.physics_trials <= 0:  # no trials: every reachable grasp is valid
+        yield from order
+        return
+    trials = 0
+    try:
+        for r in order:
+            if trials >= cfg.physics_trials:
+                break
+            t = time.perf_counter()
+            trials += 1
+            ok = validator.physics_trial(r, twin, target)
+            timings["validation"] += 1000 * (time.perf_counter() - t)
+            if ok:
+                yield r
+    finally:
+        results.physics_trials = trials
+        limit = trials >= cfg.physics_trials
+        for r in order:
+            if r.checks["physics"] is None:
+                r.reason = (f"physics trial not run: physics_trials limit ({cfg.physics_trials})" if limit
+                            else "physics trial not run: a grasp before it held and was planned to, or none was needed")
 
 
 def physics_fallback(results) -> list:

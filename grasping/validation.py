@@ -355,6 +355,20 @@ class GraspValidator:
         results.seconds = time.perf_counter() - t0
         return results
 
+    def physics_trial(self, r: GraspResult, twin, target_name: str) -> bool:
+        """Check (3) on one result of :meth:`validate` run with ``physics=False`` that passed (1) and
+        (2): the trial ``validate`` would run in its turn (the twin is put back after it); the
+        result counts its physics from then on (``physics_enabled``). For a caller that needs only
+        the first grasps that hold, in an order of its own (the pick), rather than every trial
+        up to ``physics_stop_after``. Returns whether it held."""
+        if not (r.checks["collision"] and r.checks["reachable"]):
+            raise ValueError(f"physics_trial: the grasp did not pass the collision and reachability checks ({r.reason})")
+        if target_name not in twin:
+            raise KeyError(f"physics_trial: the twin has no body {target_name!r}; it has {twin.names}")
+        r.physics_enabled = True
+        self._physics(r, twin, target_name)
+        return bool(r.checks["physics"])
+
     # ------------------------------------------------------------------ 1. collision
     def _collision(self, r: GraspResult, env: CollisionScene, target_objs: dict) -> None:
         g, hand = r.grasp, self.gripper

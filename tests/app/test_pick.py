@@ -41,6 +41,67 @@ def test_fallback_is_empty_when_nothing_gripped():
 
 
 
+class _TrialValidator:
+    """What held_in_turn asks of a GraspValidator: its config and one trial at a time (these hold
+    where ``holds`` says, by score)."""
+
+    def __init__(self, holds: dict, physics_trials: int = 24):
+        from grasping.validation import ValidationConfig
+        self.config = ValidationConfig(physics_trials=physics_trials)
+        self.holds, self.tried = holds, []
+
+    def physics_trial(self, r, twin, target):
+        self.tried.append(r.grasp.score)
+        r.checks["physics"] = self.holds[r.grasp.score]
+        if not r.checks["physics"]:
+            r.reason = "slipped"
+        return r.checks["physics"]
+
+
+def _reachable(*scores):
+    from grasping.validation import GraspResults
+    return GraspResults(_result(s, {"collision": True, "reachable": True}) for s in scores)
+
+
+def test_physics_trials_run_in_score_order_only_as_far_as_grasps_are_asked_for():
+    from app.pick import held_in_turn
+    results = _reachable(0.5, 0.9, 0.7, 0.3)
+    results.append(_result(0.99, {"collision": False}, "gripper hits table"))
+    v = _TrialValidator({0.9: False, 0.7: True, 0.5: True, 0.3: True})
+    timings = {"validation": 0.0}
+    held = held_in_turn(v, None, "obj", results, (), None, timings, [])
+    first = next(held)
+    assert first.grasp.score == 0.7 and v.tried == [0.9, 0.7]  # the best failed, the second held: no more trials
+    held.close()
+    assert v.tried == [0.9, 0.7] and results.physics_trials == 2
+    untried = [r for r in results if r.checks["reachable"] and r.checks["physics"] is None]
+    assert sorted(r.grasp.score for r in untried) == [0.3, 0.5]
+    assert all(r.reason.startswith("physics trial not run") and not r.valid for r in untried)
+    assert [r.grasp.score for r in results.valid] == [0.7] and timings["validation"] > 0
+
+
+def test_without_a_grasp_that_holds_every_trial_runs_up_to_the_limit():
+    from app.pick import held_in_turn
+    results = _reachable(0.9, 0.8, 0.7)
+    v = _TrialValidator(dict.fromkeys((0.9, 0.8, 0.7), False), physics_trials=2)
+    assert list(held_in_turn(v, None, "obj", results, (), None, {"validation": 0.0}, [])) == []
+    assert v.tried == [0.9, 0.8] and "physics_trials limit (2)" in results[2].reason
+    no_trials = _TrialValidator({}, physics_trials=0)  # no trials configured: every reachable one is valid
+    assert [r.grasp.score for r in held_in_turn(no_trials, None, "obj", _reachable(0.4, 0.6), (), None,
+                                                {"validation": 0.0}, [])] == [0.6, 0.4]
+
+
+def test_grasps_like_one_that_failed_are_tried_last(monkeypatch):
+    import app.pick as pick
+    results = _reachable(0.9, 0.8)
+    monkeypatch.setattr(pick, "grasp_in_object", lambda T, mesh: T)
+    monkeypatch.setattr(pick, "like_failed", lambda g, failed: g is results[0].grasp.T_world_tcp)
+    v, notes = _TrialValidator({0.9: True, 0.8: True}), []
+    held = pick.held_in_turn(v, None, "obj", results, [object()], None, {"validation": 0.0}, notes)
+    assert next(held).grasp.score == 0.8 and v.tried == [0.8]
+    assert notes == ["1 of 2 reachable grasps like one that failed on it before: tried last"]
+
+
 def test_a_push_starts_behind_the_object_and_moves_it_toward_the_middle():
     import trimesh
     from app.pick import push_start

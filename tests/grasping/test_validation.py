@@ -13,7 +13,7 @@ from app.config import Config
 from grasping.gripper import GripperModel
 from grasping.grasp import Grasp
 from grasping.samplers import AntipodalConfig, sample_antipodal
-from grasping.validation import CHECKS, GraspValidator, ValidationConfig, validate
+from grasping.validation import CHECKS, GraspResult, GraspValidator, ValidationConfig, validate
 from robot.arm import top_down
 from robot.bodies import BodyConfig, make_body, refined
 from robot.shapes import BUILTIN_SHAPES, visual_mesh
@@ -195,6 +195,18 @@ def test_pregrasp_restarts_reach_what_home_does_not_and_keep_what_it_does(twin, 
     fk_pe, fk_re = ik.errors(Q, targets)
     assert np.allclose(fk_pe, pe) and np.allclose(fk_re, re)  # the residuals are those of the returned joints
     assert np.all(pe + 0.3 * re <= pe0 + 0.3 * re0 + 1e-12)  # never worse than from home
+
+
+def test_a_physics_trial_run_on_its_own_is_the_one_validate_runs(twin, can, validator, candidates, results):
+    lazy = validator.validate(candidates, twin, can[0], physics=False)
+    i = max((k for k, r in enumerate(lazy) if r.checks["reachable"]), key=lambda k: lazy[k].grasp.score)
+    assert lazy[i].checks["physics"] is None and lazy[i].valid  # not tried yet: valid as far as checked
+    held = validator.physics_trial(lazy[i], twin, can[0])
+    assert held == bool(results[i].checks["physics"]) and lazy[i].valid == results[i].valid
+    assert lazy[i].info["physics"].keys() == results[i].info["physics"].keys()
+    unchecked = GraspResult(candidates[0])
+    with pytest.raises(ValueError, match="did not pass"):
+        validator.physics_trial(unchecked, twin, can[0])
 
 
 def test_unknown_target_is_named(twin, validator, candidates):
