@@ -839,7 +839,9 @@ class Runner:
         seen = {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
                 "hues_deg": [int(360 * i / len(sig[:-1])) for i in np.flatnonzero(sig[:-1])], "grey": bool(sig[-1])}
         centre = resting_centre(got, float(ext[0]))
-        inside = centre is not None and sc.inside_bin_local(centre, self.rc.bin_seen_above_rim)
+        # a middle over a wall's top is an object's leaning on it from inside (or lying across it):
+        # one outside the bin has its middle beyond the wall's outer face by half its thickness
+        inside = centre is not None and sc.inside_bin_local(centre, self.rc.bin_seen_above_rim, over_walls=True)
         if centre is not None:
             seen["centre_m"] = np.round(centre, 4).tolist()
         seen["in_bin"] = bool(got.pixels + got.across >= need and inside)
@@ -852,10 +854,10 @@ class Runner:
             return (f"the camera over the bin saw {px} px of its colours arrive in it, fewer than the "
                     f"{seen['needed']} px of its smallest face")
         x, y, z = seen["centre_m"]
-        lo, hi = self.world.scene.bin_inner_box(self.rc.bin_seen_above_rim)
+        lo, hi = self.world.scene.bin_inner_box(self.rc.bin_seen_above_rim, over_walls=True)
         if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
             return (f"the camera over the bin sees its middle at ({x:.3f}, {y:.3f}) m from the bin's centre, "
-                    f"over its wall")
+                    f"beyond its wall")
         if z < lo[2]:
             return f"the camera over the bin sees its middle {-z:.3f} m under the bin's floor"
         rim = float(self.world.scene.bin_inner_extents[2])

@@ -41,22 +41,24 @@ class StaticScene:
     T_world_bin: np.ndarray
     bin_inner_extents: np.ndarray
     boxes: tuple[Box, ...]
+    bin_wall_thickness: float = 0.0
 
     def bin_record(self) -> dict:
         """truth.json's "bin": {position, orientation_xyzw, inner_extents}."""
         return {**pose_dict(self.T_world_bin), "inner_extents": [float(v) for v in self.bin_inner_extents]}
 
-    def bin_inner_box(self, above_rim: float = INSIDE_ABOVE_RIM) -> np.ndarray:
-        """(2, 3) the volume counted as inside the bin, in the bin frame: its inner walls, from
+    def bin_inner_box(self, above_rim: float = INSIDE_ABOVE_RIM, over_walls: bool = False) -> np.ndarray:
+        """(2, 3) the volume counted as inside the bin, in the bin frame: its inner walls (with
+        ``over_walls``, their outer faces: the walls' tops included), from
         :data:`INSIDE_BELOW_FLOOR` below its floor (where an object's origin may sit) to
         ``above_rim`` (m; the truth's :data:`INSIDE_ABOVE_RIM`) above its rim."""
-        half = self.bin_inner_extents / 2
+        half = self.bin_inner_extents / 2 + (self.bin_wall_thickness if over_walls else 0.0)
         return np.array([[-half[0], -half[1], -INSIDE_BELOW_FLOOR],
                          [half[0], half[1], self.bin_inner_extents[2] + above_rim]])
 
-    def inside_bin_local(self, local, above_rim: float = INSIDE_ABOVE_RIM) -> bool:
-        """Whether a point in the bin frame lies in :meth:`bin_inner_box` (``above_rim``)."""
-        lo, hi = self.bin_inner_box(above_rim)
+    def inside_bin_local(self, local, above_rim: float = INSIDE_ABOVE_RIM, over_walls: bool = False) -> bool:
+        """Whether a point in the bin frame lies in :meth:`bin_inner_box` (``above_rim``, ``over_walls``)."""
+        lo, hi = self.bin_inner_box(above_rim, over_walls)
         local = np.asarray(local, float)[:3]
         return bool(np.all(lo <= local) and np.all(local <= hi))
 
@@ -90,7 +92,7 @@ def build_static_scene(world_config) -> StaticScene:
         T_local = pose_to_matrix(centre, [0, 0, 0, 1])
         boxes.append(Box(name, T_bin @ T_local, np.asarray(half, float), BIN_RGBA))
     return StaticScene(table_height=h, T_world_bin=T_bin, bin_inner_extents=np.array([ix, iy, iz], float),
-                       boxes=tuple(boxes))
+                       boxes=tuple(boxes), bin_wall_thickness=float(t))
 
 
 def load_static_scene(client, scene: StaticScene) -> dict[str, int]:

@@ -957,6 +957,9 @@ def test_the_camera_over_the_bin_judges_an_arrival_by_where_its_middle_lies():
     r.rc = RunConfig()
     across = seen([], [(0.16, 0.28, -0.05, 0.05, 0.13, RED)])  # the far wall at x = 0.2
     assert not across["in_bin"] and across["pixels"] + across["across_wall"] >= across["needed"]
-    assert "over its wall" in r._seen_out(across)
+    assert across["centre_m"][0] > 0.21 and "beyond its wall" in r._seen_out(across)
+    # leaning on the wall from inside: its middle over the wall's top (x 0.2-0.21), not beyond it
+    leaning = seen([], [(0.15, 0.26, -0.05, 0.05, 0.13, RED)])
+    assert 0.2 < leaning["centre_m"][0] < 0.21 and leaning["in_bin"]
     nothing = seen([], [])
     assert not nothing["in_bin"] and "fewer than" in r._seen_out(nothing)

@@ -16,3 +16,14 @@ def test_inside_the_bin_runs_from_under_its_floor_to_over_its_rim_within_its_wal
                           ([0, 0, rim + INSIDE_ABOVE_RIM + 1e-3], False), ([0, 0, -INSIDE_BELOW_FLOOR - 1e-3], False)):
         world = (scene.T_world_bin @ np.r_[local, 1.0])[:3]
         assert scene.inside_bin_local(local) == inside and scene.inside_bin(world) == inside
+
+
+def test_over_the_walls_the_box_reaches_their_outer_faces():
+    scene = build_static_scene(Config().world)
+    t, half = Config().world.bin.wall_thickness, scene.bin_inner_extents[:2] / 2
+    assert scene.bin_wall_thickness == t
+    lo, hi = scene.bin_inner_box(over_walls=True)
+    assert np.allclose(hi[:2], half + t) and np.allclose(lo[:2], -half - t)
+    assert np.allclose(lo[2], scene.bin_inner_box()[0][2]) and np.allclose(hi[2], scene.bin_inner_box()[1][2])
+    on_wall = [half[0] + t / 2, 0, 0.05]
+    assert scene.inside_bin_local(on_wall, over_walls=True) and not scene.inside_bin_local(on_wall)
