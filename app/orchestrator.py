@@ -38,7 +38,7 @@
    ``frames/<fid>_bin/``): a claimed placement whose object that camera does not show arriving in
    the bin (:meth:`Runner._bin_seen`: its colours, in parts reaching inside the walls, at least
    ``run.bin_seen_fraction`` of its smallest face, their middle inside the bin's volume: within
-   the walls, at most ``run.bin_seen_above_rim`` (8 cm) over the rim, where the truth counts an
+   the walls (their tops included: what leans on one from inside), at most ``run.bin_seen_above_rim`` (8 cm) over the rim, where the truth counts an
    object's URDF origin up to 5 cm over it and the seen middle lies higher,
    :func:`perception.change.resting_centre`) is revised to no placement and everything is
    perceived again (:meth:`Runner._not_seen_in_bin`); a drop on the way that it shows in the bin,
