@@ -37,7 +37,7 @@
 4. **observe**: a new frame after anything moved, and with it one of the camera over the bin (``camera.bin_camera``,
    ``frames/<fid>_bin/``): a claimed placement whose object that camera does not show arriving in
    the bin (:meth:`Runner._bin_seen`: its colours, in parts reaching inside the walls, at least
-   ``run.bin_seen_fraction`` of its smallest face, their middle inside the bin's volume: within
+   ``run.bin_seen_fraction`` of its smallest silhouette, their middle inside the bin's volume: within
    the walls (their tops included: what leans on one from inside), at most ``run.bin_seen_above_rim`` (8 cm) over the rim, where the truth counts an
    object's URDF origin up to 5 cm over it and the seen middle lies higher,
    :func:`perception.change.resting_centre`) is revised to no placement and everything is
@@ -99,7 +99,7 @@ import numpy as np
 from app.beside_bin import object_bounds, perceive_beside_bin
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
-from app.place import bin_view, footprint_rect
+from app.place import bin_view, footprint_rect, smallest_silhouette
 from app.record import WORLD_STATE, SessionWriter, bin_frame_id, frame_id, object_id
 from app.workers import Workers
 from app.stats import describe
@@ -157,7 +157,7 @@ class RunConfig:
     carry_speed_scale: float = field(default=0.5, metadata=spec("", 0.05, 1.0, "the transfer, carrying the object, at this fraction of the planning speed limits (hard accelerations shake objects loose)"))
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
     bin_seen_above_rim: float = field(default=0.08, metadata=spec("m", 0.0, 0.5, "the middle the camera over the bin sees of an arrived object may lie this far over the rim and it is in the bin (the truth counts its URDF origin up to 5 cm over it; the seen middle lies higher: the dev set's drill and chips can have their origins at their bottoms. Over 492 recorded arrivals in ten benches, 3 were seen 5-8 cm over the rim, all in the bin by the truth; none was seen 8-10 cm over it)"))
-    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest face (the registered mesh's oriented box, seen from the camera) arrive there in its colours, in parts reaching inside the walls, their middle inside the bin (within its walls, at most run.bin_seen_above_rim over its rim): a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
+    bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest silhouette (the registered mesh seen along its oriented box's axes, from the camera) arrive there in its colours, in parts reaching inside the walls, their middle inside the bin (within its walls, at most run.bin_seen_above_rim over its rim): a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
@@ -286,6 +286,7 @@ class Runner:
         self.tracks: list[Track] = []
         self.perceived: dict[str, PerceivedObject] = {}
         self.colours: dict[str, np.ndarray] = {}  # object id -> its colours (perception.change.colour_signature)
+        self.silhouettes: dict[str, float] = {}  # object id -> its smallest silhouette, m^2 (app.place.smallest_silhouette)
         self.beside_bin: set[str] = set()  # object ids perceived beside the bin, by the camera over it
         self.bin_frame_home = False  # the arm stood at home when the last frame over the bin was taken
         self.n_objects = 0
@@ -820,9 +821,11 @@ class Runner:
     def _bin_seen(self, oid: str, before) -> dict | None:
         """What the camera over the bin saw arrive in the bin of ``oid``'s colours between the frame
         ``before`` the attempt and its last one (:func:`perception.change.arrived`), beside what
-        the object would show at least: its smallest face (the registered mesh's oriented box),
-        seen from the camera's height over the rim, times ``run.bin_seen_fraction``. None without
-        that camera (or a frame before)."""
+        the object would show at least: its smallest silhouette (the registered mesh seen along
+        its oriented box's axes, :func:`app.place.smallest_silhouette`), seen from the camera's
+        height over the rim, times ``run.bin_seen_fraction``. (Its oriented box's smallest face
+        asked too much of what fills its box partly: a drill lying on its side in the bin, seen
+        whole, showed 0.32 of it, against 0.4 asked.) None without that camera (or a frame before)."""
         after = self.bin_frame
         if before is None or after is None:
             return None
@@ -831,9 +834,12 @@ class Runner:
         box = np.array([[-inner[0] / 2, -inner[1] / 2, 0.005], [inner[0] / 2, inner[1] / 2, inner[2] + 0.2]])
         got = arrived(before.depth, after.depth, before.rgb, after.rgb, after.K, after.T_world_camera, box, self.colours[oid],
                       T_box_world=np.linalg.inv(sc.T_world_bin), threshold=self.rc.change_threshold)
-        ext = oriented_extents(self.perceived[oid].registered.mesh)
+        mesh = self.perceived[oid].registered.mesh
+        ext = oriented_extents(mesh)
+        if oid not in self.silhouettes:
+            self.silhouettes[oid] = smallest_silhouette(mesh)
         z = float(after.T_world_camera[2, 3] - sc.table_height - inner[2])
-        face_px = float(ext[0] * ext[1] * after.K[0, 0] * after.K[1, 1] / max(z, 0.1) ** 2)
+        face_px = float(self.silhouettes[oid] * after.K[0, 0] * after.K[1, 1] / max(z, 0.1) ** 2)
         need = int(np.ceil(self.rc.bin_seen_fraction * face_px))
         sig = self.colours[oid]
         seen = {"pixels": got.pixels, "needed": need, "across_wall": got.across, "changed_px": got.changed,
@@ -852,7 +858,7 @@ class Runner:
         px = seen["pixels"] + seen["across_wall"]
         if px < seen["needed"] or "centre_m" not in seen:
             return (f"the camera over the bin saw {px} px of its colours arrive in it, fewer than the "
-                    f"{seen['needed']} px of its smallest face")
+                    f"{seen['needed']} px asked of its smallest silhouette")
         x, y, z = seen["centre_m"]
         lo, hi = self.world.scene.bin_inner_box(self.rc.bin_seen_above_rim, over_walls=True)
         if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):

@@ -296,6 +296,33 @@ def footprint_roundness(points: np.ndarray) -> float:
     return float(4 * np.pi * cv2.contourArea(hull) / perimeter ** 2) if perimeter > 0 else 0.0
 
 
+def smallest_silhouette(mesh: trimesh.Trimesh, cell: float = 0.003) -> float:
+    """The least area (m^2) of ``mesh``'s silhouettes seen along the three axes of its oriented
+    bounding box: what it shows of itself from above at least, lying on any of its sides. Its
+    smallest face for a box; less for a shape that fills its box partly (over 1147 recorded
+    arrivals, the registered drills gave a median 0.70 of their boxes' smallest face, cans 0.80,
+    cracker boxes 0.96). Surface points
+    (:func:`surface_points`, 4 per ``cell``^2 at least) marked on a ``cell`` grid and closed; the
+    cells on its edge count half (the points of the sides seen edge-on mark a row of cells across
+    the outline: +20 % on a 6 x 16 cm face at 3 mm)."""
+    try:
+        T = mesh.bounding_box_oriented.primitive.transform
+    except Exception:  # a degenerate hull: the world axes
+        T = np.eye(4)
+    P = (surface_points(mesh, density=4.0 / cell ** 2) - T[:3, 3]) @ T[:3, :3]  # box frame
+    kernel = np.ones((3, 3), np.uint8)
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    areas = []
+    for k in range(3):
+        ij = np.floor((np.delete(P, k, axis=1) - P[:, [a for a in range(3) if a != k]].min(0)) / cell).astype(np.intp)
+        grid = np.zeros(tuple(ij.max(0) + 5), np.uint8)  # 2 empty cells around: the closing's erosion
+        grid[ij[:, 0] + 2, ij[:, 1] + 2] = 1                 # counts what lies past the border as set
+        filled = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, kernel)
+        inner = cv2.erode(filled, cross)
+        areas.append((float(filled.sum()) - 0.5 * float(filled.sum() - inner.sum())) * cell * cell)
+    return min(areas)
+
+
 def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Points ``po`` (TCP-relative, bin axes) of an object standing on its lowest points turned
     +90 deg over its bottom edge furthest along the horizontal unit ``u``: (points, pivot's

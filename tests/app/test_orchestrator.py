@@ -939,6 +939,7 @@ def test_the_camera_over_the_bin_judges_an_arrival_by_where_its_middle_lies():
     r.world = SimpleNamespace(scene=scene)
     r.colours = {"obj": colour_signature(np.array([RED] * 10, np.uint8))}
     r.perceived = {"obj": SimpleNamespace(registered=SimpleNamespace(mesh=trimesh.creation.box([0.1, 0.1, 0.04])))}
+    r.silhouettes = {}
 
     def seen(before, after):
         r.bin_frame = frame(after)
@@ -963,3 +964,6 @@ def test_the_camera_over_the_bin_judges_an_arrival_by_where_its_middle_lies():
     assert 0.2 < leaning["centre_m"][0] < 0.21 and leaning["in_bin"]
     nothing = seen([], [])
     assert not nothing["in_bin"] and "fewer than" in r._seen_out(nothing)
+    # what it asks: its smallest silhouette (here the box's 10 x 4 cm side) seen from the camera, x 0.4
+    z = float(frame([]).T_world_camera[2, 3] - scene.table_height - scene.bin_inner_extents[2])
+    assert nothing["needed"] == pytest.approx(0.4 * 0.1 * 0.04 * 615 ** 2 / z ** 2, rel=0.1)

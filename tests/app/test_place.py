@@ -445,3 +445,13 @@ def test_a_long_object_fits_the_bin_only_turned_square_to_its_walls(scene):
     assert poses
     fp = _footprint(scene, poses[0], T, box)
     assert np.ptp(fp[:, 0]) == pytest.approx(0.36, abs=0.002)  # along the bin's length
+
+
+def test_the_smallest_silhouette_is_a_boxs_smallest_face_and_less_for_a_ball():
+    from app.place import smallest_silhouette
+    box = trimesh.creation.box([0.06, 0.16, 0.21])
+    assert smallest_silhouette(box) == pytest.approx(0.06 * 0.16, rel=0.08)
+    # a ball fills pi / 4 of its box's face
+    ball = trimesh.creation.icosphere(4, 0.03)
+    face = np.prod(np.sort(ball.bounding_box_oriented.primitive.extents)[:2])
+    assert smallest_silhouette(ball) == pytest.approx(np.pi * 0.03 ** 2, rel=0.08) and smallest_silhouette(ball) < 0.85 * face
