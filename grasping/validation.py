@@ -11,7 +11,7 @@ Checks (in this order; a candidate stops at its first failure and the later chec
 2. **reachable** (batched damped-least-squares IK on :class:`robot.kinematics.RobotKinematics`,
    all candidates at once, and :class:`robot.collision.RobotCollisionModel`) -- IK within the
    joint limits with an FK residual <= ``ik_position_tolerance`` and ``ik_rotation_tolerance_deg``
-   for the pre-grasp (seeded from home, then ``ik_restarts`` random seeds; where none reaches it,
+   for the pre-grasp (seeded from home, then ``ik_restarts`` random seeds each, solved together; where none reaches it,
    the same ``short_standoff`` back along the approach instead), for each TCP pose of
    the straight approach from the pre-grasp to the grasp (every ``approach_step``, each seeded
    from the previous) and for each pose of the straight lift (``lift_height`` up); no joint may
