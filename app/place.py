@@ -314,7 +314,8 @@ def smallest_silhouette(mesh: trimesh.Trimesh, cell: float = 0.003) -> float:
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     areas = []
     for k in range(3):
-        ij = np.floor((np.delete(P, k, axis=1) - P[:, [a for a in range(3) if a != k]].min(0)) / cell).astype(np.intp)
+        Pk = np.delete(P, k, axis=1)  # seen along axis k
+        ij = np.floor((Pk - Pk.min(0)) / cell).astype(np.intp)
         grid = np.zeros(tuple(ij.max(0) + 5), np.uint8)  # 2 empty cells around: the closing's erosion
         grid[ij[:, 0] + 2, ij[:, 1] + 2] = 1                 # counts what lies past the border as set
         filled = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, kernel)

@@ -417,10 +417,10 @@ class GraspValidator:
         reached = (pe2 <= pos_tol) & (re2 <= rot_tol)
         pick = np.where(reached.any(axis=0), np.argmax(reached, axis=0), np.argmin(pe2 + ROT_WEIGHT * re2, axis=0))
         cols = np.arange(len(miss))
-        better = pe2[pick, cols] + ROT_WEIGHT * re2[pick, cols] < pe[miss] + ROT_WEIGHT * re[miss]
-        better |= reached[pick, cols]
+        q2, pe2, re2 = q2[pick, cols], pe2[pick, cols], re2[pick, cols]  # each miss's chosen restart
+        better = reached[pick, cols] | (pe2 + ROT_WEIGHT * re2 < pe[miss] + ROT_WEIGHT * re[miss])
         sel = miss[better]
-        Q[sel], pe[sel], re[sel] = q2[pick, cols][better], pe2[pick, cols][better], re2[pick, cols][better]
+        Q[sel], pe[sel], re[sel] = q2[better], pe2[better], re2[better]
         return Q, pe, re
 
     def _reachability(self, results: list[GraspResult], env: CollisionScene, full: CollisionScene,

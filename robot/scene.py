@@ -52,7 +52,7 @@ class StaticScene:
         ``over_walls``, their outer faces: the walls' tops included), from
         :data:`INSIDE_BELOW_FLOOR` below its floor (where an object's origin may sit) to
         ``above_rim`` (m; the truth's :data:`INSIDE_ABOVE_RIM`) above its rim."""
-        half = self.bin_inner_extents / 2 + (self.bin_wall_thickness if over_walls else 0.0)
+        half = self.bin_inner_extents[:2] / 2 + (self.bin_wall_thickness if over_walls else 0.0)
         return np.array([[-half[0], -half[1], -INSIDE_BELOW_FLOOR],
                          [half[0], half[1], self.bin_inner_extents[2] + above_rim]])
 
