@@ -248,6 +248,14 @@ class _TruthJudge:
         the same objects (an object leaning on a wall may have its centroid over the wall)."""
         return {n for n in self.world.objects if self.world.scene.inside_bin(self.world.object_pose(n)[:3, 3])}
 
+    def margin(self, name: str | None) -> float | None:
+        """How far (m) the true object's base-link origin lies inside the volume :meth:`in_bin`
+        counts (negative: outside it; :meth:`robot.scene.StaticScene.bin_margin`): how near its
+        verdict stands to turning. None for no object."""
+        if name is None or name not in self.world.objects:
+            return None
+        return self.world.scene.bin_margin(self.world.object_pose(name)[:3, 3])
+
     def distances(self, point) -> dict[str, float]:
         """Horizontal distance (m) of every true object's centroid from ``point``."""
         return {n: float(np.linalg.norm(self._centroid(n)[:2] - np.asarray(point)[:2])) for n in self.world.objects}
@@ -747,12 +755,14 @@ class Runner:
         after = self.judge.in_bin()
         new_in_bin = sorted(after - before)
         truth_placed = truth_name in new_in_bin
+        truth_margin = self.judge.margin(truth_name)
         res.timings_ms = {**share, **res.timings_ms}
         compute_ms = res.compute_ms  # now with its share of the frame's perception
-        self._record_attempt(oid, track, res, seq, truth_name, truth_dist, new_in_bin, truth_placed)
+        self._record_attempt(oid, track, res, seq, truth_name, truth_dist, new_in_bin, truth_placed, truth_margin)
         row = {"object": oid, "track": track.id, "attempt": track.attempts, "sequence": seq if res.steps else None,
                "picked": res.picked, "placed": res.placed, "reason": res.reason, "truth_object": truth_name,
-               "truth_placed": truth_placed, "new_in_bin": new_in_bin, "agree": res.placed == truth_placed,
+               "truth_placed": truth_placed, "truth_margin_m": truth_margin, "new_in_bin": new_in_bin,
+               "agree": res.placed == truth_placed,
                "compute_ms": compute_ms, "twin_ms": share.get("twin", 0.0), "motion_s": res.motion_s,
                "timings_ms": dict(res.timings_ms),
                "executed": bool(res.steps), "collisions": list(res.collisions),
@@ -770,7 +780,7 @@ class Runner:
         return res
 
     def _record_attempt(self, oid, track, res: AttemptResult, seq, truth_name, truth_dist, new_in_bin,
-                        truth_placed) -> None:
+                        truth_placed, truth_margin) -> None:
         rec = self.rec
         g = res.grasp
         rec.write_object_json(oid, "grasp.json", {
@@ -799,6 +809,7 @@ class Runner:
                                "object_xy": np.asarray(res.dropped_box, float).tolist()}}
                if res.dropped_at is not None else {}),
             "truth": {"object": truth_name, "distance_m": truth_dist, "in_bin": truth_placed,
+                      "margin_m": None if truth_margin is None else round(truth_margin, 4),
                       "new_in_bin": new_in_bin, "agree": res.placed == truth_placed}})
         rec.write_object_json(oid, "outcome.json", self.last_outcome[1])
         rec.event("pick", "outcome", object=oid, track=track.id, picked=res.picked, placed=res.placed,
@@ -1027,7 +1038,8 @@ class Runner:
         claimed = sum(r["placed"] for r in rows)
         truth = sum(r["truth_placed"] for r in rows)
         disagreements = [{k: r[k] for k in ("object", "track", "attempt", "placed", "truth_placed", "reason",
-                                            "truth_object", "new_in_bin")} for r in rows if not r["agree"]]
+                                            "truth_object", "truth_margin_m", "new_in_bin")}
+                         for r in rows if not r["agree"]]
         return {
             "status": status, "attempts": len(rows), "successes": success,
             "success_rate": success / len(rows) if rows else None, "claimed_placed": claimed,

@@ -66,6 +66,17 @@ class StaticScene:
         """Whether a world point lies inside the bin's inner volume (:meth:`bin_inner_box`)."""
         return self.inside_bin_local(np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float), 1.0])
 
+    def bin_margin(self, position, above_rim: float = INSIDE_ABOVE_RIM) -> float:
+        """How far (m) a world point lies inside the bin's inner volume (:meth:`bin_inner_box`, as
+        :meth:`inside_bin` counts it): its distance to the nearest face, positive inside, negative
+        outside (then the distance to the volume): how near the truth's verdict stands to turning."""
+        lo, hi = self.bin_inner_box(above_rim)
+        local = (np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float)[:3], 1.0])[:3]
+        out = np.maximum(np.maximum(lo - local, local - hi), 0.0)
+        if np.any(out > 0):
+            return -float(np.linalg.norm(out))
+        return float(min((local - lo).min(), (hi - local).min()))
+
 
 def build_static_scene(world_config) -> StaticScene:
     """Table and bin boxes from an app.config.WorldConfig."""

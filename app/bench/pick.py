@@ -9,7 +9,9 @@ record under ``OUT/sessions/round_<r>/``. Per round and over all rounds:
 - **success rate** — attempts that truly placed their object without a collision / attempts
   (grasped, lifted, placed in the bin, no drop, no collision: Table III's criterion);
 - **claimed = truth** — attempts whose runner judgement (what the robot observed) matches the
-  world's truth; every disagreement is listed;
+  world's truth; every disagreement is listed, with how far the truth object's URDF origin lay
+  inside or outside the volume the truth counts (``outcome.json``'s ``truth.margin_m``), and those
+  within :data:`BORDER_M` of its borders counted apart;
 - **makespan per 10 objects** — the round's compute plus executed motion time (simulated, at the
   robot's limits), scaled to 10 objects;
 - **compute per object** — median over attempts of perception (its share of the frame) + grasp
@@ -39,6 +41,10 @@ from robot.world import PlacementError
 
 #: scenes drawn per round before a placement failure ends the benchmark
 PLACEMENT_RETRIES = 5
+#: m, a disagreement whose truth object's origin lay this near the truth's bin volume's borders
+#: is counted apart: there the truth turns on where the model file puts the origin (the cracker
+#: box's lies on one of its large faces), which no camera sees
+BORDER_M = 0.01
 
 
 def _median(values) -> float | None:
@@ -112,6 +118,7 @@ def _attempt_rows(folder: Path) -> list[dict]:
         rows.append({"session": str(folder), "object": oid, "placed": o["placed"], "picked": o["picked"],
                      "collided": bool(o.get("collisions")),
                      "truth_placed": o["truth"]["in_bin"], "truth_object": o["truth"]["object"],
+                     "truth_margin_m": o["truth"].get("margin_m"),  # records before it have none
                      "reason": o["reason"], "timings_ms": t,
                      "compute_ms": compute_ms(t),
                      "twin_ms": t.get("twin", 0.0), "motion_s": o.get("motion_s", 0.0)})
@@ -124,6 +131,8 @@ def summarise(per_round: list[dict], attempts: list[dict]) -> dict:
     n_att = len(attempts)
     truth = sum(a["truth_placed"] and a["placed"] and not a["collided"] for a in attempts)
     agree = sum(a["placed"] == a["truth_placed"] for a in attempts)
+    border = sum(a["placed"] != a["truth_placed"] and a.get("truth_margin_m") is not None
+                 and abs(a["truth_margin_m"]) <= BORDER_M for a in attempts)
     makespan_10 = [10 * r["makespan_s"] / r["objects"] for r in per_round if r["objects"]]
     reasons: dict[str, int] = {}
     for a in attempts:
@@ -135,6 +144,7 @@ def summarise(per_round: list[dict], attempts: list[dict]) -> dict:
             "claimed": sum(a["placed"] for a in attempts), "truth_placed": sum(a["truth_placed"] for a in attempts),
             "collisions": sum(a["collided"] for a in attempts),
             "agreement": agree / n_att if n_att else None, "disagreements": n_att - agree,
+            "disagreements_at_border": border,
             "makespan_per_10_s": {"mean": float(np.mean(makespan_10)) if makespan_10 else None,
                                   "std": float(np.std(makespan_10)) if makespan_10 else None},
             "compute_per_object_s": _median([a["compute_ms"] / 1000 for a in attempts]),
@@ -143,6 +153,14 @@ def summarise(per_round: list[dict], attempts: list[dict]) -> dict:
             "stage_median_ms": {k: _median([a["timings_ms"].get(k) for a in attempts])
                                 for k in ("perception", "twin", "sampling", "validation", "planning", "observation")},
             "failure_reasons": reasons}
+
+
+def _border_words(margin: float | None) -> str:
+    """Where the truth object's origin lay against the truth's bin volume, for a disagreement line."""
+    if margin is None:
+        return ""
+    where = "inside" if margin >= 0 else "outside"
+    return f"; its origin {1000 * abs(margin):.0f} mm {where} the volume the truth counts"
 
 
 def format_table(result: dict) -> str:
@@ -171,12 +189,15 @@ def format_table(result: dict) -> str:
     for r in result["rounds"]:
         for d in r["disagreements"]:
             lines.append(f"disagreement round {r['round']}: {d['object']} claimed {'placed' if d['placed'] else 'not placed'}"
-                         f", truth {'in' if d['truth_placed'] else 'not in'} the bin ({d['reason'] or 'no reason'})")
+                         f", truth {'in' if d['truth_placed'] else 'not in'} the bin ({d['reason'] or 'no reason'})"
+                         + _border_words(d.get("truth_margin_m")))
     ref = result.get("machine", {}).get("reference_ms")
     if ref:
         lines.append(f"host reference workload (app.bench.reference): {ref['start']:.0f} ms before the rounds, "
                      f"{ref['end']:.0f} ms after (compare compute figures with the host's speed beside them)")
+    at_border = (f" ({s['disagreements_at_border']} within {100 * BORDER_M:.0f} cm of the truth's borders)"
+                 if s.get("disagreements_at_border") else "")
     lines.append(f"targets: >= 95 % in the bin: {f(s['percent_in_bin'], '.1f')} %; claimed = truth: "
-                 f"{s['disagreements']} disagreements; median compute per object <= 2 s: "
+                 f"{s['disagreements']} disagreements{at_border}; median compute per object <= 2 s: "
                  f"{f(s['compute_per_object_s'], '.2f')} s")
     return "\n".join(lines)

@@ -62,6 +62,7 @@ def check_complete(session: Path, n: int):
         out = rec.object_json(oid, "outcome.json")
         assert rec.object_json(oid, "grasp.json") is not None
         assert out["truth"]["agree"] == (out["placed"] == out["truth"]["in_bin"])
+        assert out["truth"]["margin_m"] is None or out["truth"]["margin_m"] >= 0 or not out["truth"]["in_bin"]
         if out["sequence"] is not None:
             traj = rec.object_json(oid, "trajectory.json")
             assert traj["sequence"] == out["sequence"] and traj["steps"][0]["kind"] == "arm"
