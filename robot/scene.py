@@ -62,16 +62,20 @@ class StaticScene:
         local = np.asarray(local, float)[:3]
         return bool(np.all(lo <= local) and np.all(local <= hi))
 
+    def bin_local(self, position) -> np.ndarray:
+        """(3,) a world point in the bin frame."""
+        return (np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float)[:3], 1.0])[:3]
+
     def inside_bin(self, position) -> bool:
         """Whether a world point lies inside the bin's inner volume (:meth:`bin_inner_box`)."""
-        return self.inside_bin_local(np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float), 1.0])
+        return self.inside_bin_local(self.bin_local(position))
 
     def bin_margin(self, position, above_rim: float = INSIDE_ABOVE_RIM) -> float:
         """How far (m) a world point lies inside the bin's inner volume (:meth:`bin_inner_box`, as
         :meth:`inside_bin` counts it): its distance to the nearest face, positive inside, negative
         outside (then the distance to the volume): how near the truth's verdict stands to turning."""
         lo, hi = self.bin_inner_box(above_rim)
-        local = (np.linalg.inv(self.T_world_bin) @ np.r_[np.asarray(position, float)[:3], 1.0])[:3]
+        local = self.bin_local(position)
         out = np.maximum(np.maximum(lo - local, local - hi), 0.0)
         if np.any(out > 0):
             return -float(np.linalg.norm(out))
