@@ -41,7 +41,9 @@
    the walls (their tops included: what leans on one from inside), at most ``run.bin_seen_above_rim`` (8 cm) over the rim, where the truth counts an
    object's URDF origin up to 5 cm over it and the seen middle lies higher,
    :func:`perception.change.resting_centre`) is revised to no placement and everything is
-   perceived again (:meth:`Runner._not_seen_in_bin`); a drop on the way that it shows in the bin,
+   perceived again (:meth:`Runner._not_seen_in_bin`), unless that camera saw part of it arrive
+   (``run.bin_hidden_fraction``, its middle within the walls and below the rim) and the new
+   perception does not see it on the table: then it lies hidden in the bin (:meth:`Runner._check_hidden`); a drop on the way that it shows in the bin,
    the object gone from the table, is revised to placed (without that camera, the change in the
    main camera's part of the bin is recorded with the outcome). After a claimed placement, when nothing else in
    the workspace changed (:func:`perception.change.changed_region`, the placed object's mask
@@ -158,6 +160,7 @@ class RunConfig:
     bin_drop_pixels: int = field(default=1500, metadata=spec("px", 0, 1000000, "after a drop during the transfer, an object no longer seen on the table while the camera's part of the bin changed this much fell into the bin: claimed placed (0: never)"))
     bin_seen_above_rim: float = field(default=0.08, metadata=spec("m", 0.0, 0.5, "the middle the camera over the bin sees of an arrived object may lie this far over the rim and it is in the bin (the truth counts its URDF origin up to 5 cm over it; the seen middle lies higher: the dev set's drill and chips can have their origins at their bottoms. Over 492 recorded arrivals in ten benches, 3 were seen 5-8 cm over the rim, all in the bin by the truth; none was seen 8-10 cm over it)"))
     bin_seen_fraction: float = field(default=0.4, metadata=spec("", 0.0, 10.0, "with the camera over the bin (camera.bin_camera): after an attempt, an object is in the bin when that camera saw at least this fraction of its smallest silhouette (the registered mesh seen along its oriented box's axes, from the camera) arrive there in its colours, in parts reaching inside the walls, their middle inside the bin (within its walls, at most run.bin_seen_above_rim over its rim): a claimed placement it does not show is revised, a drop on the way it shows is claimed placed (0: only the main camera judges)"))
+    bin_hidden_fraction: float = field(default=0.1, metadata=spec("", 0.0, 10.0, "a claimed placement the camera over the bin does not show (fewer than run.bin_seen_fraction) is in the bin after all, hidden under or behind what lies there, when that camera saw at least this fraction of its smallest silhouette arrive in its colours, their middle within the walls and below the rim, and the next perception does not see it on the table (over the records, 8 of 8 so, all truly in; the one truly out, a hammer, had its middle over the rim; 0: never)"))
     fell_out_tolerance: float = field(default=0.3, metadata=spec("", 0.0, 1.0, "after a claimed placement, an object newly seen on the table with the placed one's colour and its sorted oriented-box extents within this fraction of the placed one's is that object, not in the bin: the claim is revised"))
     blocked_overlap: float = field(default=0.01, metadata=spec("m", 0.0, 0.2, "an object is blocked when another body's bottom lies above its top less this, their footprints overlapping"))
     push_distance: float = field(default=0.08, metadata=spec("m", 0.0, 0.3, "where no grasp on an object is valid (out of reach, boxed in by a wall or neighbours), the closed hand pushes (or drags) it this far toward the workspace's middle, up to run.max_pushes times per object, and it is tried again (0: never)"))
@@ -903,7 +906,8 @@ class Runner:
         """After the robot moved (the new frame is taken): perceive again unless only the placed
         object left."""
         prev_frame, masks = self.reference
-        if res.placed and res.bin_seen is not None and not res.bin_seen["in_bin"]:
+        unseen = res.placed and res.bin_seen is not None and not res.bin_seen["in_bin"]
+        if unseen:
             self._not_seen_in_bin(track, res)
         if res.placed:
             change = changed_region(prev_frame.depth, self.frame.depth, self.frame.K, self.frame.T_world_camera,
@@ -921,7 +925,9 @@ class Runner:
         placed_oid = track.object_id
         known = {t.id: t.gone for t in self.tracks}
         self.perceive_all()
-        if res.placed and not (res.bin_seen is not None and res.bin_seen["in_bin"]):
+        if unseen:
+            self._check_hidden(track, placed_oid, res, known)
+        elif res.placed and not (res.bin_seen is not None and res.bin_seen["in_bin"]):
             self._check_placement(track, placed_oid, known)
         elif res.picked and (res.left_on_way_home
                              or res.reason.startswith(("dropped during the transfer", TRANSFER_STOPPED))):
@@ -937,6 +943,39 @@ class Runner:
         self._revise(track, oid, placed=False, reason=reason, row_reason=reason, outcome_reason=reason)
         res.placed = False
         track.placed = False
+
+    def _hidden(self, seen: dict) -> bool:
+        """Whether what the camera over the bin saw (``seen``, :meth:`_bin_seen`), too little for an
+        arrival, still shows the object let go there: ``run.bin_hidden_fraction`` of its smallest
+        silhouette, their middle within the walls and below the rim (held by them)."""
+        if self.rc.bin_hidden_fraction <= 0 or "centre_m" not in seen or self.rc.bin_seen_fraction <= 0:
+            return False
+        need = np.ceil(seen["needed"] * self.rc.bin_hidden_fraction / self.rc.bin_seen_fraction)
+        return (seen["pixels"] + seen["across_wall"] >= need
+                and self.world.scene.inside_bin_local(np.asarray(seen["centre_m"], float), 0.0, over_walls=True))
+
+    def _check_hidden(self, track: Track, oid: str, res: AttemptResult, known: dict[int, bool]) -> None:
+        """After a claimed placement the camera over the bin did not show (:meth:`_not_seen_in_bin`)
+        and a new perception: when that camera saw part of it arrive (:meth:`_hidden`) and the
+        object is not on the table (its track gone, and no new one of its colour and size,
+        :meth:`_seen_again`), it lies in the bin, under or behind what was there (a banana under the
+        pile, a drill pushed over behind a cracker box showed 0.1-0.3 of their smallest silhouettes).
+        The claim is revised to placed again (a success where nothing was touched), and its twin body
+        goes into the bin where it was let go, as a placement's does (:meth:`_to_bin`)."""
+        seen = res.bin_seen
+        if not self._hidden(seen) or not track.gone or self._seen_again(track, oid, known) is not None:
+            return
+        px = seen["pixels"] + seen["across_wall"]
+        reason = (f"in the bin, hidden under what lies there: the camera over the bin saw {px} px of its colours "
+                  f"arrive, its middle below the rim, and it is not seen on the table")
+        row = self.attempt_rows[-1]
+        self._revise(track, oid, placed=True, reason=reason, row_reason=res.reason, outcome_reason=res.reason,
+                     was_reason=row["reason"], success=not row["collisions"])
+        res.placed = True
+        track.placed, track.gone = True, False
+        if oid not in self.twin and oid in self.bodies:
+            self.twin.add_body(oid, self.bodies[oid][0])
+            self._to_bin(oid, res)
 
     def _check_placement(self, track: Track, oid: str, known: dict[int, bool]) -> None:
         """After a claimed placement and a new perception: an object that appeared on the table
@@ -1010,12 +1049,12 @@ class Runner:
         track.placed, track.gone = True, False
 
     def _revise(self, track: Track, oid: str, *, placed: bool, reason: str, row_reason: str, outcome_reason: str,
-                was_reason: str | None = None, **event) -> None:
+                was_reason: str | None = None, success: bool = False, **event) -> None:
         """Revise the last attempt's claim to ``placed`` after a new perception (module notes,
         4.): its attempt row, its outcome.json (``revised``: the claim it had, by this frame; a
         placement notes ``reason``), an event and a progress line."""
         row = self.attempt_rows[-1]
-        row.update(placed=placed, success=False, reason=row_reason, agree=row["truth_placed"] == placed)
+        row.update(placed=placed, success=success, reason=row_reason, agree=row["truth_placed"] == placed)
         last_oid, outcome = self.last_outcome or (None, None)
         if last_oid == oid:
             revised = {"placed": not placed, **({"reason": was_reason} if was_reason is not None else {}),

@@ -283,6 +283,71 @@ def test_a_placement_the_camera_over_the_bin_does_not_show_is_revised(tmp_path, 
     assert rec.frame("000")["camera"] == "main" and f"{rec.frame_ids()[0]}_bin" in bins
 
 
+def _seen_partly(monkeypatch) -> None:
+    """The camera over the bin sees a quarter of what an arrival needs of each object (made so:
+    its smallest silhouette asked four times over), its middle where it truly saw it."""
+    import app.orchestrator as orchestrator
+    real = orchestrator.Runner._bin_seen
+
+    def partly(self, oid, before):
+        seen = real(self, oid, before)
+        if seen is not None and seen["pixels"] >= seen["needed"]:
+            seen.update(needed=4 * (seen["pixels"] + seen["across_wall"]), in_bin=False)
+        return seen
+    monkeypatch.setattr(orchestrator.Runner, "_bin_seen", partly)
+
+
+def test_a_placement_seen_only_partly_in_the_bin_and_not_on_the_table_lies_hidden_in_it(tmp_path, monkeypatch):
+    """The camera over the bin sees a quarter of what it asks of an arrival (made so): the claim is
+    revised (not seen in the bin), but the next perception does not see the object on the table,
+    so it lies hidden in the bin: placed again, a success, no disagreement, a twin body in the bin.
+    With ``run.bin_hidden_fraction=0`` the same scene stays revised: a disagreement."""
+    _seen_partly(monkeypatch)
+    for fraction, hidden in ((0.1, True), (0.0, False)):
+        out = tmp_path / f"s{fraction}"
+        assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                     "--set", f"run.bin_hidden_fraction={fraction}"]) == 0
+        rec = SessionReader(out)
+        s = rec.summary()
+        oid = rec.object_ids()[0]
+        outcome = rec.object_json(oid, "outcome.json")
+        assert s["attempts"] == 1 and s["truth_successes"] == 1, s["failures"]
+        assert outcome["bin_seen"]["pixels"] < outcome["bin_seen"]["needed"] and not outcome["bin_seen"]["in_bin"]
+        if hidden:
+            assert s["claimed_placed"] == 1 and s["disagreements"] == []
+            assert s["successes"] == 1 - s["collisions"]  # a success unless the arm touched something
+            assert outcome["placed"] and "camera over the bin" not in outcome["reason"] and outcome["truth"]["agree"]
+            assert outcome["revised"]["placed"] is False and "camera over the bin" in outcome["revised"]["reason"]
+            assert "hidden" in outcome["notes"][-1]
+            assert [e["placed"] for e in rec.events() if e["event"] == "revised"] == [False, True]
+            assert any(e["event"] == "in_bin" and e["object"] == oid for e in rec.events())
+        else:
+            assert s["claimed_placed"] == 0 and len(s["disagreements"]) == 1
+            assert not outcome["placed"] and "camera over the bin" in outcome["reason"]
+
+
+def test_a_placement_seen_only_partly_in_the_bin_that_lies_on_the_table_is_no_placement(tmp_path, monkeypatch):
+    """The object bounced out onto the table (made so) and the camera over the bin saw some of its
+    colours arrive (made so): seen on the table again, it is no placement; tried again and placed."""
+    moved = _bounce_out(monkeypatch)
+    import app.orchestrator as orchestrator
+    monkeypatch.setattr(orchestrator.Runner, "_bin_seen",
+                        lambda self, oid, before: {"pixels": 3000, "needed": 4000, "across_wall": 0,
+                                                   "centre_m": [0.0, 0.0, 0.03], "in_bin": False})
+    out = tmp_path / "s"
+    assert main(["run", "--n-objects", "1", "--seed", "0", "--out", str(out), "--quiet",
+                 "--set", "run.max_attempts=2"]) == 0
+    rec = SessionReader(out)
+    s = rec.summary()
+    first_oid = s["failures"][0]["object"]
+    first = rec.object_json(first_oid, "outcome.json")
+    assert moved and not first["placed"] and "camera over the bin" in first["reason"]
+    assert not first["truth"]["in_bin"] and first["truth"]["agree"]
+    assert not any(e["event"] == "revised" and e["placed"] and e["object"] == first_oid for e in rec.events())
+    # the second placement, truly in the bin and as partly seen, is not on the table: hidden in the bin
+    assert s["claimed_placed"] == 1 == s["truth_successes"] and s["disagreements"] == []
+
+
 def test_an_object_fallen_beside_the_bin_is_perceived_there_by_the_camera_over_it_and_placed(tmp_path, monkeypatch):
     """The first placement ends with the object on the table beside the bin's -x wall (made so),
     outside the main camera's view: the camera over the bin does not show it in the bin (revised)
