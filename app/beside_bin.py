@@ -92,6 +92,22 @@ def _across(points, T_world_bin: np.ndarray, outer_half: np.ndarray, rim: float)
     return bool(np.any(near & (local[:, 2] >= rim - ACROSS_BELOW_RIM)))
 
 
+def hangs_over_wall(p: PerceivedObject, scene) -> bool:
+    """Whether a perceived object lies across the bin's wall from inside: its observed points
+    reach over the wall (:func:`across_wall`'s test) and its lowest point (its registered mesh's,
+    else its points') stands over half the wall's height above the bin's floor: nothing holds it
+    up but the bin's wall or contents. A hammer lying on the pile with its handle over the wall
+    toward the robot, perceived by the main camera as that handle in the air beside the wall, had
+    been picked again, the truth counting it in the bin already."""
+    bounds = object_bounds(p)
+    if bounds is None:
+        return False
+    floor = float(scene.T_world_bin[2, 3])
+    rim = float(scene.bin_inner_extents[2])
+    outer_half = np.asarray(scene.bin_inner_extents[:2], float) / 2 + scene.bin_wall_thickness
+    return bool(bounds[0, 2] >= floor + rim / 2 and _across(p.points, scene.T_world_bin, outer_half, rim))
+
+
 def object_bounds(p: PerceivedObject) -> np.ndarray | None:
     """(2, 3) world bounds of a perceived object: its registered mesh's, else its observed points'."""
     if p.registered is not None:

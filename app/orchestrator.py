@@ -98,7 +98,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from app.beside_bin import object_bounds, perceive_beside_bin
+from app.beside_bin import hangs_over_wall, object_bounds, perceive_beside_bin
 from app.perceive import PerceivedObject, perceive, record_perceived, same_colour, workspace_bounds
 from app.pick import TRANSFER_STOPPED, AttemptResult, MotionPlanner, attempt, grasp_in_object
 from app.place import bin_view, footprint_rect, smallest_silhouette
@@ -177,11 +177,12 @@ class RunConfig:
 # --------------------------------------------------------------------------- helpers
 def lying_in_bin(objects: list[PerceivedObject], scene) -> set[int]:
     """Indices of the registered objects whose mesh centre lies in the calibrated bin (its inner
-    volume to 5 cm over the rim, :meth:`robot.scene.StaticScene.inside_bin`): placed already (the
-    camera sees one sticking out of it); obstacles, not targets — picking one would only move it
-    within the bin."""
+    volume to 5 cm over the rim, :meth:`robot.scene.StaticScene.inside_bin`), or that lie across
+    its wall from inside (:func:`app.beside_bin.hangs_over_wall`): placed already (the camera sees
+    one sticking out of it); obstacles, not targets — picking one would only move it within the bin."""
     return {i for i, p in enumerate(objects)
-            if p.ok and scene.inside_bin(np.asarray(p.registered.mesh.bounds, float).mean(axis=0))}
+            if p.ok and (scene.inside_bin(np.asarray(p.registered.mesh.bounds, float).mean(axis=0))
+                         or hangs_over_wall(p, scene))}
 
 
 def robot_info(world: World) -> dict:

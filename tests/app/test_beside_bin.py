@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from app.beside_bin import across_wall, beside_bin_bounds, beside_bin_frame, perceive_beside_bin
+from app.beside_bin import across_wall, beside_bin_bounds, beside_bin_frame, hangs_over_wall, perceive_beside_bin
 from app.config import Config
 from perception.transforms import pose_to_matrix, transform_points
 from robot.objects import builtin_object_set
@@ -90,6 +90,33 @@ def test_points_over_the_wall_are_across_it_and_points_beside_it_are_not():
         assert across_wall(np.array([over, low]), config, sc)
         assert not across_wall(np.array([low, far]), config, sc)
         assert not across_wall(np.zeros((0, 3)), config, sc) and not across_wall(None, config, sc)
+
+
+def test_an_object_over_the_wall_held_up_by_the_bin_hangs_over_it_and_one_on_the_table_does_not():
+    """A handle seen over the -y wall's top, nothing under it lower than halfway up the wall (held
+    by the bin's contents), hangs over the wall from inside; the same points on an object that
+    reaches down to the table (leaning on the wall from outside) do not, nor do points away from
+    the wall or no points at all."""
+    from types import SimpleNamespace
+
+    import trimesh
+    from robot.scene import build_static_scene
+    sc = build_static_scene(Config().world)
+    half = sc.bin_inner_extents[:2] / 2 + sc.bin_wall_thickness
+    rim = float(sc.bin_inner_extents[2])
+
+    def obj(points_local, low_local):  # points (bin frame) and the lowest point of its mesh over the floor
+        pts = transform_points(sc.T_world_bin, np.asarray(points_local, float))
+        top = pts[:, 2].max()
+        box = trimesh.creation.box([0.03, 0.03, top - (sc.T_world_bin[2, 3] + low_local)])
+        box.apply_translation([*pts[:, :2].mean(0), (top + sc.T_world_bin[2, 3] + low_local) / 2])
+        return SimpleNamespace(registered=SimpleNamespace(mesh=box), points=pts)
+    handle = [[0.05, -half[1] - 0.01, rim + 0.01], [0.05, -half[1] - 0.05, rim + 0.03]]
+    assert hangs_over_wall(obj(handle, rim - 0.02), sc)
+    assert not hangs_over_wall(obj(handle, 0.0 - sc.bin_wall_thickness), sc)  # down to the table
+    away = [[0.05, -half[1] - 0.08, rim + 0.01]]
+    assert not hangs_over_wall(obj(away, rim - 0.02), sc)
+    assert not hangs_over_wall(SimpleNamespace(registered=None, points=None), sc)
 
 
 def test_the_screen_leaves_out_before_generation_what_the_result_would_leave_out():

@@ -754,8 +754,9 @@ def test_the_truth_judge_takes_the_object_the_gripper_closed_on():
 
 
 def test_an_object_seen_in_the_bin_is_no_target():
-    """An object the camera sees sticking out of the bin (its mesh centre in the calibrated bin)
-    was placed already: not a target; one on the table, or one that failed perception, is."""
+    """An object the camera sees sticking out of the bin (its mesh centre in the calibrated bin,
+    or held in the air across its wall) was placed already: not a target; one on the table, or
+    one that failed perception, is."""
     import trimesh
 
     from app.config import Config
@@ -773,6 +774,12 @@ def test_an_object_seen_in_the_bin_is_no_target():
     objs = [at(bin_centre + [0.1, 0.05, 0.08]), at([0.45, -0.05, scene.table_height + 0.05]),
             at(bin_centre + [0.0, 0.0, 0.08], ok=False), at(bin_centre + [0.0, 0.0, 0.5])]
     assert lying_in_bin(objs, scene) == {0}
+    # a handle over the front (-y) wall, held up in the air beside it by what lies in the bin
+    front = float(scene.T_world_bin[1, 3] - scene.bin_inner_extents[1] / 2 - scene.bin_wall_thickness)
+    handle = at([bin_centre[0], front - 0.02, scene.T_world_bin[2, 3] + 0.14])
+    handle.points = np.asarray(handle.registered.mesh.vertices)
+    on_table = at([bin_centre[0], front - 0.02, scene.table_height + 0.05])  # lower than the rim
+    assert lying_in_bin([handle, on_table], scene) == {0}
 
 
 def test_of_the_objects_clear_of_their_neighbours_the_biggest_is_taken_first():
