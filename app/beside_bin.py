@@ -38,15 +38,15 @@ ACROSS_BELOW_RIM = 0.03
 STANDING_HEIGHT, STANDING_PIXELS = 0.02, 600
 
 
-def _outer_half(config) -> np.ndarray:
-    b = config.world.bin
-    return np.asarray(b.inner_extents[:2], float) / 2 + b.wall_thickness
+def _outer_half(scene) -> np.ndarray:
+    """(2,) half the bin's outer extents (its walls included), in its frame."""
+    return np.asarray(scene.bin_inner_extents[:2], float) / 2 + scene.bin_wall_thickness
 
 
 def beside_bin_bounds(config, scene) -> np.ndarray:
     """(2, 3) world box of the table beside the bin that :func:`beside_bin_frame` keeps."""
     reach = config.camera.bin_camera.beside
-    hx, hy = _outer_half(config) + reach
+    hx, hy = _outer_half(scene) + reach
     corners = transform_points(scene.T_world_bin, np.array([[sx * hx, sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)]))
     h = scene.table_height
     return np.array([[*corners[:, :2].min(0), h - 0.01], [*corners[:, :2].max(0), h + TOP]])
@@ -62,7 +62,7 @@ def beside_bin_frame(frame: Frame, config, scene) -> tuple[Frame, int]:
     """The frame with depth only where it shows the table beside the bin (module notes), and how
     many of those pixels stand ``STANDING_HEIGHT`` over the table."""
     reach = config.camera.bin_camera.beside
-    half = _outer_half(config)
+    half = _outer_half(scene)
     pts, local, pix = _bin_local(frame, scene)
     h = scene.table_height
     ws = workspace_bounds(config)
@@ -77,11 +77,11 @@ def beside_bin_frame(frame: Frame, config, scene) -> tuple[Frame, int]:
     return Frame(frame.rgb, depth, frame.K, frame.T_world_camera, frame_id=frame.frame_id), standing
 
 
-def across_wall(points: np.ndarray, config, scene) -> bool:
+def across_wall(points: np.ndarray, scene) -> bool:
     """Whether an object's observed points reach over the bin's wall: some lie within
     ``ACROSS_REACH`` beyond its outer walls, above the rim less ``ACROSS_BELOW_RIM`` (an object lying
     on the table against the wall stays under the rim there)."""
-    return _across(points, scene.T_world_bin, _outer_half(config), float(scene.bin_inner_extents[2]))
+    return _across(points, scene.T_world_bin, _outer_half(scene), float(scene.bin_inner_extents[2]))
 
 
 def _across(points, T_world_bin: np.ndarray, outer_half: np.ndarray, rim: float) -> bool:
@@ -102,10 +102,8 @@ def hangs_over_wall(p: PerceivedObject, scene) -> bool:
     bounds = object_bounds(p)
     if bounds is None:
         return False
-    floor = float(scene.T_world_bin[2, 3])
-    rim = float(scene.bin_inner_extents[2])
-    outer_half = np.asarray(scene.bin_inner_extents[:2], float) / 2 + scene.bin_wall_thickness
-    return bool(bounds[0, 2] >= floor + rim / 2 and _across(p.points, scene.T_world_bin, outer_half, rim))
+    return bool(bounds[0, 2] >= scene.T_world_bin[2, 3] + scene.bin_inner_extents[2] / 2
+                and across_wall(p.points, scene))
 
 
 def object_bounds(p: PerceivedObject) -> np.ndarray | None:
@@ -136,7 +134,7 @@ class _Screen:
 
     @classmethod
     def of(cls, config, scene, avoid) -> "_Screen":
-        return cls(np.asarray(scene.T_world_bin, float), _outer_half(config), float(scene.bin_inner_extents[2]),
+        return cls(np.asarray(scene.T_world_bin, float), _outer_half(scene), float(scene.bin_inner_extents[2]),
                    tuple(avoid))
 
     def across(self, points) -> bool:

@@ -949,7 +949,7 @@ class Runner:
         """Whether what the camera over the bin saw (``seen``, :meth:`_bin_seen`), too little for an
         arrival, still shows the object let go there: ``run.bin_hidden_fraction`` of its smallest
         silhouette, their middle within the walls and below the rim (held by them)."""
-        if self.rc.bin_hidden_fraction <= 0 or "centre_m" not in seen or self.rc.bin_seen_fraction <= 0:
+        if self.rc.bin_hidden_fraction <= 0 or "centre_m" not in seen:  # (seen exists only where bin_seen_fraction > 0)
             return False
         need = np.ceil(seen["needed"] * self.rc.bin_hidden_fraction / self.rc.bin_seen_fraction)
         return (seen["pixels"] + seen["across_wall"] >= need

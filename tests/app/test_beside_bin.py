@@ -87,9 +87,9 @@ def test_points_over_the_wall_are_across_it_and_points_beside_it_are_not():
         over = _bin_point(world, -half[0] - 0.01, 0.0, rim + 0.01)  # a handle over the -x wall's top
         low = _bin_point(world, -half[0] - 0.01, 0.0, rim - 0.06)  # a can's side against the wall
         far = _bin_point(world, -half[0] - 0.06, 0.0, rim + 0.05)  # a bottle standing 5 cm away
-        assert across_wall(np.array([over, low]), config, sc)
-        assert not across_wall(np.array([low, far]), config, sc)
-        assert not across_wall(np.zeros((0, 3)), config, sc) and not across_wall(None, config, sc)
+        assert across_wall(np.array([over, low]), sc)
+        assert not across_wall(np.array([low, far]), sc)
+        assert not across_wall(np.zeros((0, 3)), sc) and not across_wall(None, sc)
 
 
 def test_an_object_over_the_wall_held_up_by_the_bin_hangs_over_it_and_one_on_the_table_does_not():
