@@ -399,6 +399,7 @@ run:
   place_top_weight: 1.0           # heightmap: m of cost per metre the placed object's top would stand above the rim (the pile later objects come down on)
   place_centre_limit: 0.04        # m, heightmap: a place whose object's centre would rest more than this above the rim is taken only where nothing else fits (out of the bin's volume)
   place_corner_weight: 0.1        # heightmap: m of rest height that one metre of footprint distance from the nearest walls (along x plus along y) costs
+  place_room_weight: 0.0          # heightmap: m of cost per m^2 a place takes from the largest free rectangle of the bin's floor (a pocket beside what lies there costs nothing, cutting the free floor in two the most: a hammer coming later keeps its lane); 0: not counted (the default: at 1.0 the six benches came out as without it)
   place_from_back: true           # heightmap: the corners counted are those of the bin's long wall away from the robot (the bin fills from its back); false: any corner
   topple_above: 0.03              # m, heightmap: an object that would stand more than this above the bin's rim is also offered pushed over after its release (put down standing, pushed at the fingers along the closing axis, it tips over and lies); 0: never
   place_cell: 0.015               # m, heightmap: cell size of the bin's height map

@@ -366,7 +366,8 @@ def heightmap_candidates(twin, validator: GraspValidator, T_world_tcp_grasp, tar
                            clearance=run_config.place_clearance, corner_weight=run_config.place_corner_weight,
                            robot_xy=twin.arm.T_world_base[:2, 3] if run_config.place_from_back else None,
                            topple_above=run_config.topple_above if run_config.topple_above > 0 else None,
-                           top_weight=run_config.place_top_weight, centre_limit=run_config.place_centre_limit)[0]
+                           top_weight=run_config.place_top_weight, centre_limit=run_config.place_centre_limit,
+                           room_weight=run_config.place_room_weight)[0]
     poses = poses_at(run_config.place_wall_gap)
     if not poses and run_config.place_wall_gap > TIGHT_WALL_GAP:
         # nothing fits that far from the walls: a long object's perceived mesh may be longer than

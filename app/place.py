@@ -86,6 +86,12 @@ OBSERVED_MIN_POINTS = 3
 NMS_POOL = 300
 #: the hand's surface is sampled up to this far behind the TCP (m; what can come down on something)
 HAND_REACH = 0.12
+#: m over the bin's floor, a height-map cell at most this high is room on the floor (``room_weight``:
+#: the map's noise; a banana lying stands 3.6 cm)
+ROOM_HEIGHT = 0.02
+#: the largest maximal free rectangles of the bin's floor that ``room_weight`` counts (a cluttered
+#: floor has a few dozen)
+MAX_RECTANGLES = 256
 
 
 @dataclass(frozen=True)
@@ -324,6 +330,53 @@ def smallest_silhouette(mesh: trimesh.Trimesh, cell: float = 0.003) -> float:
     return min(areas)
 
 
+def free_rectangles(free: np.ndarray) -> np.ndarray:
+    """(k, 4) the maximal axis-aligned rectangles of True cells of ``free`` (n, m) bool, as inclusive
+    cell ranges [row0, row1, col0, col1], largest first: per bottom row and leftmost column, the
+    widest rectangle the runs of free cells above allow at each width (vectorised over rows), kept
+    where it cannot grow down, left or right (its height is the most the runs allow)."""
+    free = np.asarray(free, bool)
+    n, m = free.shape
+    if not free.any():
+        return np.zeros((0, 4), np.int64)
+    runs = np.zeros((n + 1, m + 1), np.int64)  # a row and a column of 0 past the ends: nothing grows there
+    for r in range(n):
+        runs[r, :m] = np.where(free[r], runs[r - 1, :m] + 1, 0)  # (row -1 is the zero row past the end)
+    out = []
+    rows = np.arange(n)[:, None]
+    for left in range(m):
+        low = np.minimum.accumulate(runs[:, left:m], axis=1)  # (n + 1, m - left): height at each width
+        w = np.arange(1, m - left + 1)[None, :]
+        h = low[:n]  # the rectangle with bottom row r and columns left .. left + w - 1 is h[r, w - 1] high
+        ok = h > 0
+        ok &= low[1:n + 1] < h + 1                                     # not downward (the next row's runs)
+        ok &= (runs[:n, left - 1:left] < h) if left else True          # nor to the left
+        ok &= runs[rows, left + w] < h                                 # nor to the right
+        r, k = np.nonzero(ok)
+        out.append(np.c_[r - h[r, k] + 1, r, np.full(len(r), left), left + k])
+    rects = np.vstack(out)
+    area = (rects[:, 1] - rects[:, 0] + 1) * (rects[:, 3] - rects[:, 2] + 1)
+    return rects[np.argsort(-area, kind="stable")]
+
+
+def room_left(rects: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(k,) cells in the largest free rectangle left where the box of cells ``boxes`` (k, 4)
+    [row0, row1, col0, col1] is taken: of each of ``rects`` (:func:`free_rectangles`) it meets,
+    the largest of the four parts beside the box (a lower bound: the parts of the maximal
+    rectangles; those it misses stay whole)."""
+    if not len(rects):
+        return np.zeros(len(boxes))
+    R = rects[None, :, :].astype(float)
+    B = np.asarray(boxes, float)[:, None, :]
+    rows, cols = R[..., 1] - R[..., 0] + 1, R[..., 3] - R[..., 2] + 1
+    meets = ((B[..., 0] <= R[..., 1]) & (B[..., 1] >= R[..., 0]) & (B[..., 2] <= R[..., 3]) & (B[..., 3] >= R[..., 2]))
+    parts = np.maximum.reduce([np.clip(B[..., 0] - R[..., 0], 0, None) * cols,   # above the box
+                               np.clip(R[..., 1] - B[..., 1], 0, None) * cols,   # below it
+                               np.clip(B[..., 2] - R[..., 2], 0, None) * rows,   # left of it
+                               np.clip(R[..., 3] - B[..., 3], 0, None) * rows])  # right of it
+    return np.where(meets, parts, rows * cols).max(1)
+
+
 def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Points ``po`` (TCP-relative, bin axes) of an object standing on its lowest points turned
     +90 deg over its bottom edge furthest along the horizontal unit ``u``: (points, pivot's
@@ -340,8 +393,8 @@ def _toppled(po: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float, float]:
 def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.ndarray, hand_tcp: np.ndarray, *,
                 yaws: np.ndarray, clearance: float, corner_weight: float = 0.1, per_yaw: int = 12,
                 spacing: float = 0.03, robot_xy=None, topple_above: float | None = None,
-                push_extra: float = 0.03, top_weight: float = 0.0, centre_limit: float = np.inf
-                ) -> tuple[list[PlacePose], dict]:
+                push_extra: float = 0.03, top_weight: float = 0.0, centre_limit: float = np.inf,
+                room_weight: float = 0.0) -> tuple[list[PlacePose], dict]:
     """Hand poses over the bin, cheapest first (module notes).
 
     ``T_world_tcp``: the hand at the grasp; ``carried_world`` (n, 3): points on the carried object
@@ -356,7 +409,15 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     tips over its bottom edge and comes to rest lying where the map has room (its centre, corner
     and box then count lying; the hand's push path must clear the map). Returns (poses, info) with
     ``info``: the best predicted rest (``centre_z``, ``top_z``, bin frame), the number of yaws
-    whose footprint fits at all and of pushed-over poses kept."""
+    whose footprint fits at all and of pushed-over poses kept.
+
+    With ``room_weight`` (m of cost per m^2), each kept pose also costs the room it takes from the
+    largest free rectangle of the bin's floor (cells of the map at most :data:`ROOM_HEIGHT` high,
+    :func:`free_rectangles`, less the box of the object's footprint where it rests,
+    :func:`room_left`), at every cell before the cheapest are kept: a pose in a
+    pocket beside what lies there costs nothing, one that cuts the free floor in two costs the
+    most; what comes later, unknown (a hammer 33 cm long needs a lane along the bin), keeps its
+    room."""
     T_bin = scene.T_world_bin
     R_bin = T_bin[:3, :3]
     rim = float(scene.bin_inner_extents[2])
@@ -384,6 +445,25 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
     # object's inside it)
     inner_half = scene.bin_inner_extents[:2] / 2 - TOPPLED_GAP
     lying = np.where((np.abs(X) <= inner_half[0]) & (np.abs(Y) <= inner_half[1]), bmap.hand, np.inf)
+    rects, room0, r0 = None, 0.0, None
+    if room_weight > 0:  # the bin's inner area of the map: where room on its floor is counted
+        ri, rj = (np.flatnonzero(np.isfinite(lying).any(axis=a)) for a in (1, 0))
+        r0 = np.array([ri.min(), rj.min()])
+        rects = free_rectangles(lying[ri.min():ri.max() + 1, rj.min():rj.max() + 1] <= ROOM_HEIGHT)[:MAX_RECTANGLES]
+        room0 = float(np.prod(rects[0, 1::2] - rects[0, ::2] + 1)) if len(rects) else 0.0  # the largest
+
+    def room_cost(c: np.ndarray, foot: np.ndarray) -> np.ndarray:
+        """``c`` plus, at each cell, ``room_weight`` times the room a footprint (profile cells
+        ``foot`` from the TCP; its box) resting there takes from the largest free rectangle."""
+        if rects is None or not len(rects):
+            return c
+        k = np.flatnonzero(np.isfinite(c))
+        i, j = np.divmod(k, c.shape[1])
+        lo, hi = foot.min(0) - r0, foot.max(0) - r0
+        left = room_left(rects, np.c_[i + lo[0], i + hi[0], j + lo[1], j + hi[1]])
+        out = c.copy()
+        out.flat[k] += room_weight * (room0 - left) * bmap.cell ** 2
+        return out
 
     def score(rest: np.ndarray, pts: np.ndarray, steady: np.ndarray, above_rim: float = 0.0
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -430,7 +510,7 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
         centre = po[:, :2].mean(0) / bmap.cell  # where its weight acts, in cells from the TCP
         # borne where it comes to rest itself: where the fingers touch down first, it drops from there
         steady = _supported(bmap.obj.shape, win, H_own, oc, own, centre, margin=SUPPORT_MARGIN / bmap.cell)
-        variants = [(None, po) + score(rest, po, steady)]
+        variants = [(None, po, oc) + score(rest, po, steady)]
         closing = np.array([Rb[0, 1], Rb[1, 1], 0.0])
         tall = np.ptp(po[:, 2]) > rim + topple_above if topple_above is not None else False
         if tall and np.linalg.norm(closing) > 0.7:
@@ -455,9 +535,10 @@ def place_poses(scene, bmap: BinMap, T_world_tcp: np.ndarray, carried_world: np.
             # and where it rolls lying (a round footprint standing) it must lie below the rim: pushed over
             # on the pile, a chips can lying above it rolled off over the wall (the walls hold only what
             # rests below their top); a box or a drill lies lower and steadier pushed over than standing
-            variants.append(((u, d, s_p, z_p), pt)
+            variants.append(((u, d, s_p, z_p), pt, tc)
                             + score(rest_t, pt, steady_t & steady, above_rim=TIPPING_COST if rolls else 0.0))
-        for topple, pts, c, centre_z in variants:
+        for topple, pts, foot, c, centre_z in variants:
+            c = room_cost(c, foot)
             finite = np.flatnonzero(np.isfinite(c))
             if len(finite) > NMS_POOL:  # the cheapest few hundred are enough to keep ``per_yaw`` of
                 finite = finite[np.argpartition(c.flat[finite], NMS_POOL)[:NMS_POOL]]

@@ -455,3 +455,39 @@ def test_the_smallest_silhouette_is_a_boxs_smallest_face_and_less_for_a_ball():
     ball = trimesh.creation.icosphere(4, 0.03)
     face = np.prod(np.sort(ball.bounding_box_oriented.primitive.extents)[:2])
     assert smallest_silhouette(ball) == pytest.approx(np.pi * 0.03 ** 2, rel=0.08) and smallest_silhouette(ball) < 0.85 * face
+
+
+def test_free_rectangles_are_the_maximal_ones_and_the_room_a_box_leaves_is_exact():
+    from app.place import free_rectangles, room_left
+    free = np.ones((4, 6), bool)
+    free[0, 0] = free[3, 5] = False
+    rects = free_rectangles(free)
+    assert rects[0].tolist() == [1, 2, 0, 5] or rects[0].tolist() == [0, 3, 1, 4]  # 12 cells either way
+    assert {tuple(r) for r in rects} == {(1, 2, 0, 5), (0, 3, 1, 4), (1, 3, 0, 4), (0, 2, 1, 5)}
+    assert free_rectangles(np.zeros((3, 3), bool)).shape == (0, 4)
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # against every rectangle of a random grid, with a random box taken
+        grid = rng.random((6, 5)) < 0.8
+        box = np.array([rng.integers(0, 6), 0, rng.integers(0, 5), 0])
+        box[1], box[3] = box[0] + rng.integers(0, 3), box[2] + rng.integers(0, 3)
+        taken = grid.copy()
+        taken[box[0]:box[1] + 1, box[2]:box[3] + 1] = False
+        best = max([(r1 - r0 + 1) * (c1 - c0 + 1) for r0 in range(6) for r1 in range(r0, 6) for c0 in range(5)
+                    for c1 in range(c0, 5) if taken[r0:r1 + 1, c0:c1 + 1].all()], default=0)
+        assert room_left(free_rectangles(grid), box[None])[0] == best
+
+
+def test_a_box_takes_the_pocket_beside_what_lies_there_rather_than_cut_the_free_floor(scene):
+    """A low block covers the front of the floor but for a pocket in one corner. A 10 x 10 cm box
+    put in a back corner (as the corners alone have it) takes 10 cm off the free floor's length;
+    in the pocket it takes nothing: with the room counted it goes there."""
+    hx, hy = scene.bin_inner_extents[:2] / 2
+    bmap = bin_map(scene, [_layer(scene, (-hx, hx - 0.14), (-hy, -hy + 0.14), 0.05)])
+    box, T = _held_box(scene, (0.1, 0.1, 0.05), depth=0.02)
+    kw = dict(yaws=YAWS, clearance=0.03, robot_xy=(0.0, 0.0))
+    (corner, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), **kw)
+    (pocket, *_), _ = place_poses(scene, bmap, T, surface_points(box), np.zeros((0, 3)), room_weight=1.0, **kw)
+    fp_corner, fp_pocket = _footprint(scene, corner, T, box), _footprint(scene, pocket, T, box)
+    assert corner.centre_z == pytest.approx(0.025, abs=0.003) and pocket.centre_z == pytest.approx(0.025, abs=0.003)
+    assert fp_corner[:, 1].min() > -hy + 0.14  # behind the block, at the back
+    assert fp_pocket[:, 1].max() < -hy + 0.14 + 0.005 and fp_pocket[:, 0].min() > hx - 0.14 - 0.005  # in the pocket
