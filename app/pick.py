@@ -467,13 +467,14 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
             traj = timed(np.array([arm.q(), home]), corner=0.0)
         run(Step.arm("home", traj))
 
-    def no_grasp(reason: str, blocked: bool) -> AttemptResult:
-        # the object may be out of reach or boxed in where it lies: push it toward the middle
+    def no_grasp(reason: str, blocked: bool, turn_at=None) -> AttemptResult:
+        # the object may be out of reach or boxed in where it lies: push it toward the middle (or
+        # turn it, where its grasps lie out of reach at an end pointing away)
         out.reason = reason
         if blocked and push_toward is not None and run_config.push_distance > 0:
             note = push_aside(world, twin, target, mesh_world, push_toward, planner=planner, validator=validator,
                               run_config=run_config, plan=plan, run=run, go_home=go_home, timings=timings,
-                              planned=out.planned, wait=push_wait)
+                              planned=out.planned, wait=push_wait, turn_at=turn_at)
             out.notes.append(note)
             out.push_waits = note.startswith(PUSH_WAITS)
             if out.steps:
@@ -494,7 +495,11 @@ def attempt(world, twin, target: str, *, planner: MotionPlanner, validator: Gras
                              f"{min(len(fallback), run_config.grasp_options)} that held best in it, "
                              f"first: {fallback[0].reason}")
     if first is None and not fallback:
-        return no_grasp(f"no valid grasp among {len(grasps)} candidates ({_why(results)})", blocked=True)
+        # every grasp clear of the scene but out of the arm's reach: where they lie at an end, turn it
+        unreached = [r.grasp.T_world_tcp[:2, 3] for r in results if r.checks["collision"] and r.checks["reachable"] is False]
+        only_reach = bool(unreached) and not any(r.checks["reachable"] for r in results)
+        return no_grasp(f"no valid grasp among {len(grasps)} candidates ({_why(results)})", blocked=True,
+                        turn_at=np.array(unreached) if only_reach else None)
 
     # ---- 2. to the pre-grasp of the first valid grasp that plans
     to_pre, tried = None, []
@@ -839,6 +844,8 @@ class PushPlan:
     move: np.ndarray
     shift: np.ndarray
     drag: bool = False  # the hand presses on the object's top (drag_start) rather than behind it
+    moves: list | None = None  # a turn (turn_start): the straight moves (3,) of the arc, in order (their sum: move)
+    turn: np.ndarray | None = None  # and the object's expected motion (4, 4, world): a turn about its far end
 
 
 def _push_line(mesh_world, toward_xy, distance: float, min_offset: float):
@@ -904,8 +911,81 @@ def drag_start(mesh_world, toward_xy, hand_tcp: np.ndarray, *, distance: float, 
     return PushPlan(T, move, move.copy(), drag=True)
 
 
+#: a turn (:func:`turn_start`) swings the pushed end this far about the far end (rad); the object
+#: follows it by about :data:`TURN_FOLLOW` (a lying mustard bottle in PyBullet: 70-80 deg of 100)
+TURN_ANGLE = np.deg2rad(100.0)
+TURN_FOLLOW = 0.75
+#: an object is long enough to turn where its footprint is this many times longer than wide
+TURN_LONG = 1.5
+#: m, a turn pushes the end this far in from its tip, about a point this far in from the other
+TURN_END_IN = 0.03
+#: straight moves the arc is cut into
+TURN_SEGMENTS = 5
+
+
+def turn_start(mesh_world, grasps_xy, robot_xy, hand_tcp: np.ndarray, table_height: float, *,
+               clearance: float = 0.015, tip_clearance: float = 0.006, band: float = 0.03) -> PushPlan | None:
+    """Where the closed hand (points ``hand_tcp`` (m, 3), TCP frame) turns a long object
+    ``mesh_world`` (world) lying on the table whose grasps ``grasps_xy`` (k, 2; world x, y) lie at
+    one end pointing away from the robot (base at ``robot_xy``) and out of its reach (a lying mustard
+    bottle's neck, grasped only from beyond it, the hand pointing back at the robot): it pushes that
+    end sideways along an arc of :data:`TURN_ANGLE` about the other end, toward the robot's side,
+    the fingertips ``tip_clearance`` above the table, so that the end comes round within reach. None
+    where the object is not long (:data:`TURN_LONG`), the grasps do not lie at an end, or that end
+    faces the robot already (within 60 deg)."""
+    v = np.asarray(mesh_world.vertices, float)
+    g = np.asarray(grasps_xy, float).reshape(-1, 2)
+    if not len(g) or len(v) < 3:
+        return None
+    xy = v[:, :2]
+    c = 0.5 * (xy.min(0) + xy.max(0))
+    _, vecs = np.linalg.eigh(np.cov((xy - c).T))
+    e = vecs[:, 1]  # the long axis
+    n = np.array([-e[1], e[0]])
+    s, t = (xy - c) @ e, (xy - c) @ n
+    mid = 0.5 * (s.min() + s.max())
+    c, s = c + mid * e, s - mid  # centred along the axis
+    length, width = float(np.ptp(s)), float(np.ptp(t))
+    end = float(np.mean((g - c) @ e))
+    if length < TURN_LONG * width or abs(end) < length / 4:
+        return None
+    sign = 1.0 if end > 0 else -1.0
+    u = sign * e  # from the middle toward the grasps' end
+    to_robot = np.asarray(robot_xy, float)[:2] - c
+    to_robot /= max(float(np.linalg.norm(to_robot)), 1e-9)
+    if u @ to_robot > 0.5:
+        return None
+    turn = 1.0 if (u[0] * to_robot[1] - u[1] * to_robot[0]) >= 0 else -1.0  # counter-clockwise toward the robot
+    half = length / 2 - TURN_END_IN
+    pivot, contact = c - u * half, c + u * half
+    tangent = turn * np.array([-u[1], u[0]])  # where the pushed end goes first
+    near = np.abs((xy - contact) @ u) <= band
+    back = float(np.min(((xy[near] if near.any() else xy) - contact) @ tangent))
+    yaw = float(np.arctan2(tangent[0], -tangent[1]))
+    reach = float(v[:, 2].max()) - table_height - tip_clearance + 0.01
+    beside = hand_tcp[hand_tcp[:, 2] > hand_tcp[:, 2].max() - reach]
+    lead = float(np.max(np.abs(beside[:, 1])))
+    start = contact + tangent * (back - lead - clearance)
+    z = table_height + tip_clearance + float(hand_tcp[:, 2].max())
+    T = top_down([0.0, 0.0, 0.0], yaw)
+    T[:3, 3] = [start[0], start[1], z]
+    r = start - pivot
+    angles = turn * TURN_ANGLE * np.arange(TURN_SEGMENTS + 1) / TURN_SEGMENTS
+    ca, sa = np.cos(angles), np.sin(angles)
+    way = pivot + np.c_[ca * r[0] - sa * r[1], sa * r[0] + ca * r[1]]
+    moves = [np.r_[d, 0.0] for d in np.diff(way, axis=0)]
+    rot = Rotation.from_euler("z", turn * TURN_ANGLE * TURN_FOLLOW).as_matrix()
+    M = np.eye(4)
+    M[:3, :3] = rot
+    p3 = np.r_[pivot, 0.0]
+    M[:3, 3] = p3 - rot @ p3
+    centre = np.r_[c, 0.0]
+    return PushPlan(T, np.sum(moves, axis=0), transform_points(M, centre[None])[0] - centre, moves=moves, turn=M)
+
+
 def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: MotionPlanner, validator: GraspValidator,
-               run_config, plan, run, go_home, timings: dict, planned: list, wait: bool = False) -> str:
+               run_config, plan, run, go_home, timings: dict, planned: list, wait: bool = False,
+               turn_at=None) -> str:
     """Push ``target`` along the table toward ``toward_xy`` (:func:`push_start`) with the closed
     hand: planned to above the start, straight down, the straight push, straight up, home. Checked
     in the twin first: the hand's ways (clear of everything, the target but for the push itself),
@@ -916,7 +996,11 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
     be picked first) and only a short one is free, nothing is done and the note begins with
     :data:`PUSH_WAITS` (a short push spends one of ``run.max_pushes`` for half the way; a far
     mustard boxed in by two neighbours used up all three and stayed out of reach when they had
-    gone)."""
+    gone).
+
+    ``turn_at`` (k, 2): where the grasps lie that no IK reaches (world x, y); where they lie at one
+    end of a long object, pointing away from the robot, it is first turned about its other end
+    (:func:`turn_start`) rather than pushed along."""
     t = time.perf_counter()
     hand = validator.gripper
     closed = hand.closed_drive
@@ -928,6 +1012,10 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         return note
 
     plans = []  # (push or drag, whether it goes the whole run.push_distance)
+    if turn_at is not None and len(turn_at):
+        p = turn_start(mesh_world, turn_at, twin.arm.T_world_base[:2, 3], pts, twin.scene.table_height)
+        if p is not None:
+            plans.append((p, True))
     for goal, dist in _push_goals(mesh_world, toward_xy, twin.arm.T_world_base[:2, 3], run_config.push_distance,
                                   min_offset=run_config.push_min_offset):
         p = push_start(mesh_world, goal, pts, twin.scene.table_height, distance=dist,
@@ -946,9 +1034,12 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
     whys, best = {}, None
     neighbours = set()  # the twin's bodies where a whole push would put the object
     for p, full_length in plans:
-        kind = "drag" if p.drag else "push"
+        kind = "drag" if p.drag else "turn" if p.turn is not None else "push"
         T_body = twin.body_pose(target).copy()
-        T_body[:3, 3] += p.shift
+        if p.turn is not None:
+            T_body = p.turn @ T_body
+        else:
+            T_body[:3, 3] += p.shift
         if not push_ends_seen(twin.config, twin.scene, T_body[:2, 3]):
             whys.setdefault(f"{kind}: it would leave what the cameras look at", None)
             continue
@@ -971,7 +1062,7 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         return done("; ".join(whys))
     p = best[0]
     timings["planning"] += 1000 * (time.perf_counter() - t)  # the checks; plan() counts its own time
-    verb = "drag" if p.drag else "push"
+    verb = "drag" if p.drag else "turn" if p.turn is not None else "push"
     to = plan(q0, best[1], drive=closed)
     if to is None:
         return f"{verb}: planning to above the start failed: {planned[-1]['reason'] if planned else ''}"
@@ -984,6 +1075,10 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         run(Step.arm("push_rise", timed_trajectory(spec, best[4], scale, blend, timings)))
     run(Step.gripper("open"))
     go_home(exclude=(target,))
+    if p.turn is not None:
+        return (f"turned: its end pushed {np.degrees(TURN_ANGLE):.0f} deg about its other end, toward the robot"
+                if o.success
+                else f"{verb}: to_prepush: {o.reason}")
     d = float(np.linalg.norm(p.shift))
     how = " (dragged, pressing on its top)" if p.drag else ""
     dest = np.asarray(twin.body_pose(target)[:2, 3] + p.shift[:2])
@@ -1032,7 +1127,17 @@ def _push_paths(validator: GraspValidator, p: PushPlan, q0: np.ndarray, lift: fl
         if pe[0] > cfg.ik_position_tolerance or re[0] > np.deg2rad(cfg.ik_rotation_tolerance_deg):
             continue
         down = _straight_up(validator, q[0], -lift, step=0.01)
-        along = None if down is None else _straight(validator, down[-1], p.move, step=0.01)
+        along = None
+        if down is not None:
+            along = down[-1:]
+            for move in (p.moves if p.moves is not None else [p.move]):  # a turn: the arc's moves in turn
+                seg = _straight(validator, along[-1], move, step=0.01)
+                if seg is None:
+                    along = None
+                    break
+                along = np.vstack([along, seg[1:]])
+            if along is not None and len(along) < 2:
+                along = None
         up = None if along is None else _straight_up(validator, along[-1], lift)
         if up is None:
             why = "no IK along the straight moves"

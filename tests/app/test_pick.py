@@ -144,6 +144,40 @@ def test_a_drag_presses_on_the_objects_top_and_moves_with_it_toward_the_middle()
     assert drag_start(near, middle, hand, distance=0.08, min_offset=0.1, press=0.01) is None
 
 
+def test_a_long_object_whose_grasps_lie_out_of_reach_at_its_far_end_is_turned_about_its_near_end():
+    """A lying bottle 20 cm long along x, its neck (where the grasps are) away from the robot: the
+    hand pushes the neck sideways on an arc about the other end, toward the robot's side; the
+    object is expected to follow by TURN_FOLLOW. A short object, grasps in the middle, or a neck
+    toward the robot: no turn."""
+    import trimesh
+    from app.pick import TURN_ANGLE, TURN_END_IN, TURN_FOLLOW, turn_start
+    bottle = trimesh.creation.box([0.20, 0.08, 0.06])
+    bottle.apply_translation([0.45, 0.10, 0.75 + 0.03])
+    hand = np.array([[sx * 0.01, sy * 0.012, z] for sx in (-1, 1) for sy in (-1, 1) for z in (-0.1, 0.05)])
+    neck = np.array([[0.54, 0.10], [0.53, 0.11]])
+    p = turn_start(bottle, neck, (0.0, 0.0), hand, 0.75)
+    assert p is not None and p.turn is not None and len(p.moves) >= 2
+    assert np.allclose(p.T_start[:3, 2], [0, 0, -1]) and p.T_start[2, 3] == pytest.approx(0.75 + 0.006 + 0.05)
+    # the robot lies at -y of the bottle's axis: the neck goes clockwise, starting from its +y side
+    assert p.T_start[1, 3] > 0.10 + 0.04 and p.T_start[0, 3] == pytest.approx(0.55 - TURN_END_IN, abs=1e-6)
+    pivot = np.array([0.35 + TURN_END_IN, 0.10])
+    way = p.T_start[:2, 3] + np.cumsum([m[:2] for m in p.moves], axis=0)
+    r0 = np.linalg.norm(p.T_start[:2, 3] - pivot)
+    assert np.allclose(np.linalg.norm(way - pivot, axis=1), r0)  # on the arc about the far end
+    end_dir = (way[-1] - pivot) / r0
+    start_dir = (p.T_start[:2, 3] - pivot) / r0
+    assert np.degrees(np.arccos(np.clip(start_dir @ end_dir, -1, 1))) == pytest.approx(np.degrees(TURN_ANGLE))
+    turned = Rotation.from_matrix(p.turn[:3, :3]).as_rotvec()[2]
+    assert turned == pytest.approx(-TURN_ANGLE * TURN_FOLLOW)
+    assert np.allclose(p.turn[:2, :2] @ pivot + p.turn[:2, 3], pivot)  # about the far end
+    neck_after = p.turn[:2, :2] @ [0.55, 0.10] + p.turn[:2, 3]
+    assert np.linalg.norm(neck_after) < np.linalg.norm([0.55, 0.10])  # nearer the robot
+    assert turn_start(bottle, [[0.45, 0.10]], (0.0, 0.0), hand, 0.75) is None  # grasps in the middle
+    assert turn_start(bottle, [[0.36, 0.10]], (0.0, 0.0), hand, 0.75) is None  # that end faces the robot
+    cube = trimesh.creation.box([0.08, 0.08, 0.06]).apply_translation([0.45, 0.10, 0.78])
+    assert turn_start(cube, [[0.48, 0.10]], (0.0, 0.0), hand, 0.75) is None  # not long
+
+
 def test_pushes_are_tried_toward_the_middle_the_robot_and_past_a_neighbour_then_shorter():
     import trimesh
     from app.pick import _push_goals
