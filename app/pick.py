@@ -847,6 +847,11 @@ class PushPlan:
     moves: list | None = None  # a turn (turn_start): the straight moves (3,) of the arc, in order (their sum: move)
     turn: np.ndarray | None = None  # and the object's expected motion (4, 4, world): a turn about its far end
 
+    @property
+    def kind(self) -> str:
+        """"drag", "turn" or "push": what the notes call it."""
+        return "drag" if self.drag else "turn" if self.turn is not None else "push"
+
 
 def _push_line(mesh_world, toward_xy, distance: float, min_offset: float):
     """What a push or drag of ``mesh_world`` toward ``toward_xy`` (x, y) goes by: (vertices (n, 3),
@@ -877,17 +882,26 @@ def push_start(mesh_world, toward_xy, hand_tcp: np.ndarray, table_height: float,
     along, across = (v[:, :2] - c[:2]) @ u, (v[:, :2] - c[:2]) @ w
     near = np.abs(across) <= band
     back = float(along[near].min() if near.any() else along.min())
-    # the closing axis (TCP y) along the push; what of the hand comes down beside the object (below
-    # its top, 1 cm more) leads: the TCP's z points down, a hand point at TCP z ``a`` is ``a`` below it
-    yaw = float(np.arctan2(u[0], -u[1]))
-    reach = float(v[:, 2].max()) - table_height - tip_clearance + 0.01
-    beside = hand_tcp[hand_tcp[:, 2] > hand_tcp[:, 2].max() - reach]
-    lead = float(np.max(np.abs(beside[:, 1])))  # TCP y points along u (either finger may lead)
-    T = top_down([0.0, 0.0, 0.0], yaw)
-    start_xy = c[:2] + u * (back - lead - clearance)
-    T[:3, 3] = [start_xy[0], start_xy[1], table_height + tip_clearance + float(hand_tcp[:, 2].max())]
+    T = _behind(v, c[:2], u, back, hand_tcp, table_height, clearance=clearance, tip_clearance=tip_clearance)
     move = np.r_[u * (clearance + d), 0.0]
     return PushPlan(T, move, np.r_[u * d, 0.0])
+
+
+def _behind(v: np.ndarray, point_xy, u, back: float, hand_tcp: np.ndarray, table_height: float, *,
+            clearance: float, tip_clearance: float) -> np.ndarray:
+    """The closed hand's TCP (4, 4, world) ready to push the object (vertices ``v``, world) from
+    behind along the unit ``u`` (x, y): the closing axis (TCP y) along ``u``, the leading finger's
+    outer face ``clearance`` behind the object's back (``back`` along ``u`` from ``point_xy``), the
+    fingertips ``tip_clearance`` above the table. What of the hand comes down beside the object
+    (below its top, 1 cm more) leads: the TCP's z points down, a hand point at TCP z ``a`` is ``a``
+    below it; either finger may lead."""
+    reach = float(v[:, 2].max()) - table_height - tip_clearance + 0.01
+    beside = hand_tcp[hand_tcp[:, 2] > hand_tcp[:, 2].max() - reach]
+    lead = float(np.max(np.abs(beside[:, 1])))
+    T = top_down([0.0, 0.0, 0.0], float(np.arctan2(u[0], -u[1])))
+    start = np.asarray(point_xy, float) + np.asarray(u, float) * (back - lead - clearance)
+    T[:3, 3] = [start[0], start[1], table_height + tip_clearance + float(hand_tcp[:, 2].max())]
+    return T
 
 
 def drag_start(mesh_world, toward_xy, hand_tcp: np.ndarray, *, distance: float, min_offset: float,
@@ -961,15 +975,8 @@ def turn_start(mesh_world, grasps_xy, robot_xy, hand_tcp: np.ndarray, table_heig
     tangent = turn * np.array([-u[1], u[0]])  # where the pushed end goes first
     near = np.abs((xy - contact) @ u) <= band
     back = float(np.min(((xy[near] if near.any() else xy) - contact) @ tangent))
-    yaw = float(np.arctan2(tangent[0], -tangent[1]))
-    reach = float(v[:, 2].max()) - table_height - tip_clearance + 0.01
-    beside = hand_tcp[hand_tcp[:, 2] > hand_tcp[:, 2].max() - reach]
-    lead = float(np.max(np.abs(beside[:, 1])))
-    start = contact + tangent * (back - lead - clearance)
-    z = table_height + tip_clearance + float(hand_tcp[:, 2].max())
-    T = top_down([0.0, 0.0, 0.0], yaw)
-    T[:3, 3] = [start[0], start[1], z]
-    r = start - pivot
+    T = _behind(v, contact, tangent, back, hand_tcp, table_height, clearance=clearance, tip_clearance=tip_clearance)
+    r = T[:2, 3] - pivot
     angles = turn * TURN_ANGLE * np.arange(TURN_SEGMENTS + 1) / TURN_SEGMENTS
     ca, sa = np.cos(angles), np.sin(angles)
     way = pivot + np.c_[ca * r[0] - sa * r[1], sa * r[0] + ca * r[1]]
@@ -1034,7 +1041,7 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
     whys, best = {}, None
     neighbours = set()  # the twin's bodies where a whole push would put the object
     for p, full_length in plans:
-        kind = "drag" if p.drag else "turn" if p.turn is not None else "push"
+        kind = p.kind
         T_body = twin.body_pose(target).copy()
         if p.turn is not None:
             T_body = p.turn @ T_body
@@ -1062,7 +1069,7 @@ def push_aside(world, twin, target: str, mesh_world, toward_xy, *, planner: Moti
         return done("; ".join(whys))
     p = best[0]
     timings["planning"] += 1000 * (time.perf_counter() - t)  # the checks; plan() counts its own time
-    verb = "drag" if p.drag else "turn" if p.turn is not None else "push"
+    verb = p.kind
     to = plan(q0, best[1], drive=closed)
     if to is None:
         return f"{verb}: planning to above the start failed: {planned[-1]['reason'] if planned else ''}"
@@ -1136,8 +1143,6 @@ def _push_paths(validator: GraspValidator, p: PushPlan, q0: np.ndarray, lift: fl
                     along = None
                     break
                 along = np.vstack([along, seg[1:]])
-            if along is not None and len(along) < 2:
-                along = None
         up = None if along is None else _straight_up(validator, along[-1], lift)
         if up is None:
             why = "no IK along the straight moves"

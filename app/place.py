@@ -362,8 +362,9 @@ def free_rectangles(free: np.ndarray) -> np.ndarray:
 def room_left(rects: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """(k,) cells in the largest free rectangle left where the box of cells ``boxes`` (k, 4)
     [row0, row1, col0, col1] is taken: of each of ``rects`` (:func:`free_rectangles`) it meets,
-    the largest of the four parts beside the box (a lower bound: the parts of the maximal
-    rectangles; those it misses stay whole)."""
+    the largest of the four parts beside the box; those it misses stay whole. Exact for all of
+    the maximal rectangles: the largest free rectangle clear of the box lies in one of them, on
+    one side of the box (fewer, as ``MAX_RECTANGLES`` keeps, give a lower bound)."""
     if not len(rects):
         return np.zeros(len(boxes))
     R = rects[None, :, :].astype(float)
